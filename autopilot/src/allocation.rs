@@ -1,1 +1,409 @@
-//! (in progress)
+//! Thrust allocation: generalised force [tau_u, tau_r] to the two stern
+//! thrusters, with asymmetric forward/reverse limits, and a first-order
+//! thruster model that tells the observer what was really applied.
+//!
+//! Unconstrained allocation (paper sec. 5.3, inverse of eq. 9):
+//! F1 = tau_u / 2 + tau_r / B (left, port), F2 = tau_u / 2 - tau_r / B (right).
+//!
+//! Saturation policy, yaw priority (like ArduPilot Rover's steering
+//! priority): write F1 = c + d, F2 = c - d with the common part c = tau_u / 2
+//! and the differential d = tau_r / B. Each side must lie in [-rev, fwd].
+//! 1. The differential is kept if any c makes it feasible, i.e. if
+//!    |d| <= (fwd + rev) / 2; otherwise it is clipped to that bound (the
+//!    largest yaw moment the pair can give, [`VesselParams::max_yaw_moment_n_m`]).
+//! 2. The common part is then clipped to [-rev + |d|, fwd - |d|]: surge is
+//!    shrunk, never the yaw moment.
+//! 3. A final per-side clip guards against rounding.
+//!
+//! Turning is what keeps an under-actuated boat on its path; a lost surge
+//! force only slows it down.
+
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use crate::model::VesselParams;
+use nalgebra::Vector3;
+
+/// Relative slack below which a clip does not count as saturation (rounding).
+const SAT_EPS: f64 = 1e-9;
+
+/// A non-finite force or time step given to the allocator or thruster model.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum AllocationError {
+    /// An input is NaN or infinite; the caller should command zero thrust.
+    #[error("allocation input `{input}` = {value} is not finite")]
+    NonFinite {
+        /// `tau_u_n`, `tau_r_n_m`, `left_n` or `right_n`.
+        input: &'static str,
+        /// The rejected value.
+        value: f64,
+    },
+}
+
+/// Per-side thrust limits, N. Infinite limits give "ideal thrusters".
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ThrustLimits {
+    /// Largest forward thrust of one side, N, > 0 (may be infinite).
+    pub fwd_max_n: f64,
+    /// Largest reverse thrust of one side (magnitude), N, >= 0 (may be infinite).
+    pub rev_max_n: f64,
+}
+
+impl ThrustLimits {
+    /// The limits of the vessel model (`thrust_fwd_max_n`, `thrust_rev_max_n`).
+    pub fn from_params(model: &VesselParams) -> Self {
+        Self {
+            fwd_max_n: model.thrust_fwd_max_n,
+            rev_max_n: model.thrust_rev_max_n,
+        }
+    }
+
+    /// No limits (the paper's simulation, sec. 5.1).
+    pub fn unlimited() -> Self {
+        Self {
+            fwd_max_n: f64::INFINITY,
+            rev_max_n: f64::INFINITY,
+        }
+    }
+
+    /// Largest yaw moment the pair can give with spacing `spacing_m`, N m.
+    pub fn max_yaw_moment_n_m(&self, spacing_m: f64) -> f64 {
+        spacing_m * (self.fwd_max_n + self.rev_max_n) / 2.0
+    }
+}
+
+/// Result of one allocation.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Allocation {
+    /// Commanded left (port) thrust F1, N, within the limits.
+    pub left_n: f64,
+    /// Commanded right (starboard) thrust F2, N, within the limits.
+    pub right_n: f64,
+    /// Unconstrained left thrust the controller asked for, N.
+    pub requested_left_n: f64,
+    /// Unconstrained right thrust the controller asked for, N.
+    pub requested_right_n: f64,
+    /// Generalised force the commanded thrusts give, [N, 0, N m] (eq. 9).
+    pub tau_n: Vector3<f64>,
+    /// True when any limit changed the request.
+    pub saturated: bool,
+    /// True when even the yaw moment had to be reduced (step 1 of the policy).
+    pub yaw_limited: bool,
+}
+
+/// Allocator for one vessel: spacing B and per-side limits.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Allocator {
+    spacing_m: f64,
+    limits: ThrustLimits,
+}
+
+impl Allocator {
+    /// Allocator with the vessel's spacing and thrust limits.
+    pub fn new(model: &VesselParams) -> Self {
+        Self::with_limits(model, ThrustLimits::from_params(model))
+    }
+
+    /// Allocator with the vessel's spacing and no thrust limits.
+    pub fn ideal(model: &VesselParams) -> Self {
+        Self::with_limits(model, ThrustLimits::unlimited())
+    }
+
+    /// Allocator with the vessel's spacing and the given limits.
+    pub fn with_limits(model: &VesselParams, limits: ThrustLimits) -> Self {
+        Self {
+            spacing_m: model.thruster_spacing_m,
+            limits,
+        }
+    }
+
+    /// The limits in use.
+    pub fn limits(&self) -> ThrustLimits {
+        self.limits
+    }
+
+    /// Maps [tau_u (N), tau_r (N m)] to per-side thrusts with the yaw-priority
+    /// policy of the module docs. Non-finite input is an error (command zero).
+    pub fn allocate(&self, tau_u_n: f64, tau_r_n_m: f64) -> Result<Allocation, AllocationError> {
+        if !tau_u_n.is_finite() {
+            return Err(AllocationError::NonFinite {
+                input: "tau_u_n",
+                value: tau_u_n,
+            });
+        }
+        if !tau_r_n_m.is_finite() {
+            return Err(AllocationError::NonFinite {
+                input: "tau_r_n_m",
+                value: tau_r_n_m,
+            });
+        }
+        let b = self.spacing_m;
+        let (fwd, rev) = (self.limits.fwd_max_n, self.limits.rev_max_n);
+        let c_req = tau_u_n / 2.0;
+        let d_req = tau_r_n_m / b;
+        // Step 1: yaw moment (differential) first.
+        let d_max = (fwd + rev) / 2.0;
+        let d = d_req.clamp(-d_max, d_max);
+        // Step 2: surge (common part) in what is left.
+        let (lo, hi) = (-rev + d.abs(), fwd - d.abs());
+        let c = if lo <= hi {
+            c_req.clamp(lo, hi)
+        } else {
+            (lo + hi) / 2.0
+        };
+        // Step 3: rounding guard.
+        let left = (c + d).clamp(-rev, fwd);
+        let right = (c - d).clamp(-rev, fwd);
+        let (req_l, req_r) = (c_req + d_req, c_req - d_req);
+        let tol = |x: f64| SAT_EPS * (1.0 + x.abs());
+        let saturated = (left - req_l).abs() > tol(req_l) || (right - req_r).abs() > tol(req_r);
+        let yaw_limited = (d - d_req).abs() > tol(d_req);
+        Ok(Allocation {
+            left_n: left,
+            right_n: right,
+            requested_left_n: req_l,
+            requested_right_n: req_r,
+            tau_n: Vector3::new(left + right, 0.0, b * (left - right) / 2.0),
+            saturated,
+            yaw_limited,
+        })
+    }
+}
+
+/// Thrust per side (left, right), N, over one interval of [`ThrusterLag`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct LagInterval {
+    /// Mean over the interval, N.
+    pub mean_n: (f64, f64),
+    /// Value at the start of the interval, N.
+    pub start_n: (f64, f64),
+    /// Value at the end of the interval, N.
+    pub end_n: (f64, f64),
+}
+
+/// First-order thruster lag, T F_dot = F_cmd - F per side, discretised
+/// exactly for a command held over each interval (zero-order hold):
+/// F_k = e^{-dt/T} F_{k-1} + (1 - e^{-dt/T}) F_cmd, and the mean over the
+/// interval is F_cmd + (F_{k-1} - F_cmd) (T / dt) (1 - e^{-dt/T}).
+///
+/// It is the controller's model of the thrusters: its mean output is what the
+/// observer must be fed as "thrust actually applied" (NOTES.md: feeding the
+/// command with lagging thrusters diverges). T = 0 gives ideal thrusters
+/// (applied = commanded).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ThrusterLag {
+    time_constant_s: f64,
+    applied_n: (f64, f64),
+}
+
+impl ThrusterLag {
+    /// Lag with the vessel's `thruster_tau_s`, thrusters at rest.
+    pub fn new(model: &VesselParams) -> Self {
+        Self::with_time_constant(model.thruster_tau_s)
+    }
+
+    /// Ideal thrusters: zero lag.
+    pub fn ideal() -> Self {
+        Self::with_time_constant(0.0)
+    }
+
+    /// Lag with time constant `time_constant_s` (s, >= 0; negative or NaN is
+    /// taken as 0 = ideal), thrusters at rest.
+    pub fn with_time_constant(time_constant_s: f64) -> Self {
+        let t = if time_constant_s.is_finite() && time_constant_s > 0.0 {
+            time_constant_s
+        } else {
+            0.0
+        };
+        Self {
+            time_constant_s: t,
+            applied_n: (0.0, 0.0),
+        }
+    }
+
+    /// Time constant in use, s (0 = ideal).
+    pub fn time_constant_s(&self) -> f64 {
+        self.time_constant_s
+    }
+
+    /// Thrust (left, right) the model believes is produced now, N.
+    pub fn applied(&self) -> (f64, f64) {
+        self.applied_n
+    }
+
+    /// Thrusters back to rest.
+    pub fn reset(&mut self) {
+        self.applied_n = (0.0, 0.0);
+    }
+
+    /// Advances over an interval of `dt_s` seconds during which `held_command_n`
+    /// (left, right, N) was held; returns the mean thrust per side over that
+    /// interval. A non-finite command or dt <= 0 leaves the state unchanged and
+    /// returns the current thrust.
+    pub fn advance(&mut self, held_command_n: (f64, f64), dt_s: f64) -> (f64, f64) {
+        self.advance_interval(held_command_n, dt_s).mean_n
+    }
+
+    /// As [`advance`](Self::advance), also giving the thrust at the start and
+    /// the end of the interval (what the observer's end-corrected quadrature
+    /// uses, [`crate::observer::AppliedThrust::from_lag`]).
+    pub fn advance_interval(&mut self, held_command_n: (f64, f64), dt_s: f64) -> LagInterval {
+        let (cl, cr) = held_command_n;
+        let start = self.applied_n;
+        if !(cl.is_finite() && cr.is_finite() && dt_s.is_finite() && dt_s > 0.0) {
+            return LagInterval {
+                mean_n: start,
+                start_n: start,
+                end_n: start,
+            };
+        }
+        let (l0, r0) = start;
+        if self.time_constant_s == 0.0 {
+            self.applied_n = (cl, cr);
+            return LagInterval {
+                mean_n: (cl, cr),
+                start_n: (cl, cr),
+                end_n: (cl, cr),
+            };
+        }
+        let x = dt_s / self.time_constant_s;
+        let e = (-x).exp();
+        // (1 - e^-x) / x, stable for small x.
+        let g = if x < 1e-6 {
+            1.0 - x / 2.0
+        } else {
+            -(-x).exp_m1() / x
+        };
+        self.applied_n = (cl + (l0 - cl) * e, cr + (r0 - cr) * e);
+        LagInterval {
+            mean_n: (cl + (l0 - cl) * g, cr + (r0 - cr) * g),
+            start_n: start,
+            end_n: self.applied_n,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn boat() -> VesselParams {
+        VesselParams::default()
+    }
+
+    #[test]
+    fn unsaturated_allocation_inverts_eq_9() {
+        let m = boat();
+        let a = Allocator::new(&m).allocate(60.0, 10.0).unwrap();
+        assert!(!a.saturated && !a.yaw_limited);
+        let tau = m.thrust_to_tau(a.left_n, a.right_n);
+        assert!(
+            (tau.x - 60.0).abs() < 1e-12 && (tau.z - 10.0).abs() < 1e-12,
+            "{tau}"
+        );
+        assert_eq!(tau, a.tau_n);
+        // Positive tau_r (turn to starboard) pushes harder on the port side.
+        assert!(a.left_n > a.right_n);
+    }
+
+    #[test]
+    fn saturation_keeps_yaw_moment_and_shrinks_surge() {
+        let m = boat();
+        // 230 N surge plus 30 N m yaw: left would need 115 + 38 = 153 N > 119.7 N.
+        let a = Allocator::new(&m).allocate(230.0, 30.0).unwrap();
+        assert!(a.saturated && !a.yaw_limited);
+        assert!(
+            (a.tau_n.z - 30.0).abs() < 1e-9,
+            "yaw moment kept: {}",
+            a.tau_n.z
+        );
+        // Surge shrinks to what is left: 2 (fwd - |d|) = 2 (119.7 - 30/0.79).
+        let expect_u = 2.0 * (119.7 - 30.0 / 0.79);
+        assert!(
+            (a.tau_n.x - expect_u).abs() < 1e-9,
+            "{} vs {expect_u}",
+            a.tau_n.x
+        );
+        assert!(a.left_n <= 119.7 + 1e-12 && a.right_n >= -66.7 - 1e-12);
+    }
+
+    #[test]
+    fn infeasible_yaw_is_clipped_to_the_largest_moment() {
+        let m = boat();
+        let a = Allocator::new(&m).allocate(100.0, -500.0).unwrap();
+        assert!(a.saturated && a.yaw_limited);
+        assert!(
+            (a.tau_n.z + m.max_yaw_moment_n_m()).abs() < 1e-9,
+            "{}",
+            a.tau_n.z
+        );
+        // All authority went to yaw: right full forward, left full reverse.
+        assert!((a.right_n - 119.7).abs() < 1e-9 && (a.left_n + 66.7).abs() < 1e-9);
+    }
+
+    #[test]
+    fn reverse_limit_is_asymmetric() {
+        let m = boat();
+        let a = Allocator::new(&m).allocate(-1000.0, 0.0).unwrap();
+        assert!((a.left_n + 66.7).abs() < 1e-12 && (a.right_n + 66.7).abs() < 1e-12);
+        let b = Allocator::new(&m).allocate(1000.0, 0.0).unwrap();
+        assert!((b.left_n - 119.7).abs() < 1e-12);
+    }
+
+    #[test]
+    fn ideal_allocator_never_saturates() {
+        let m = boat();
+        let a = Allocator::ideal(&m).allocate(1e4, -3e3).unwrap();
+        assert!(!a.saturated);
+        assert!((a.tau_n.x - 1e4).abs() < 1e-6 && (a.tau_n.z + 3e3).abs() < 1e-6);
+    }
+
+    #[test]
+    fn no_reverse_thrust_boat_still_turns() {
+        let m = VesselParams {
+            thrust_rev_max_n: 0.0,
+            ..boat()
+        };
+        let a = Allocator::new(&m).allocate(0.0, 20.0).unwrap();
+        // c must be >= |d| so the right side stays >= 0: surge is added, not lost.
+        assert!(a.right_n >= 0.0 && (a.tau_n.z - 20.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn nan_force_is_an_error_naming_it() {
+        let e = Allocator::new(&boat()).allocate(1.0, f64::NAN).unwrap_err();
+        assert!(matches!(
+            e,
+            AllocationError::NonFinite {
+                input: "tau_r_n_m",
+                ..
+            }
+        ));
+    }
+
+    #[test]
+    fn lag_mean_matches_analytic_integral() {
+        // Step from 0 to 100 N with T = 0.1 s over dt = 0.05 s:
+        // mean = 100 (1 - (T/dt)(1 - e^{-dt/T})).
+        let mut lag = ThrusterLag::with_time_constant(0.1);
+        let mean = lag.advance((100.0, -50.0), 0.05);
+        let g = (0.1 / 0.05) * (1.0 - (-0.5f64).exp());
+        assert!((mean.0 - 100.0 * (1.0 - g)).abs() < 1e-12);
+        assert!((mean.1 + 50.0 * (1.0 - g)).abs() < 1e-12);
+        assert!((lag.applied().0 - 100.0 * (1.0 - (-0.5f64).exp())).abs() < 1e-12);
+    }
+
+    #[test]
+    fn lag_is_stable_for_any_step() {
+        let mut lag = ThrusterLag::with_time_constant(0.1);
+        let m = lag.advance((50.0, 50.0), 100.0);
+        assert!((m.0 - 50.0).abs() < 0.1 && (lag.applied().0 - 50.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn ideal_lag_passes_command_through() {
+        let mut lag = ThrusterLag::ideal();
+        assert_eq!(lag.advance((3.0, 4.0), 0.02), (3.0, 4.0));
+        assert_eq!(lag.advance((f64::NAN, 4.0), 0.02), (3.0, 4.0));
+    }
+}

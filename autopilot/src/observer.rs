@@ -1,1 +1,530 @@
-//! (in progress)
+//! Disturbance observer: the corrected immersion-and-invariance (momentum)
+//! estimator of the paper, eqs. 16-19 (NOTES.md, "Disturbance estimator").
+//!
+//! Continuous form (corrected): tauhat = xi + alpha p,
+//! xi_dot = -alpha (f(nu) + tau_applied + tauhat), f = -C(nu) nu - D(nu) nu,
+//! so the error z = tauhat - tau_d obeys z_dot = -alpha z - tau_d_dot (eq. 19).
+//! (The printed eq. 16 with beta = -alpha p gives z_dot = +alpha z: unstable.)
+//!
+//! Equivalently tauhat is a first-order low-pass (time constant 1/alpha) of
+//! the momentum-balance residual p_dot - f - tau_applied. It is discretised
+//! exactly for a residual held over each interval, which makes it stable for
+//! any alpha*dt (forward Euler needs alpha*dt < 2; the paper's alpha = 500 at
+//! the boat's 5 Hz is alpha*dt = 100):
+//!
+//! phi = exp(-alpha Ts),
+//! tauhat_k = phi tauhat_{k-1} + (1 - phi) [ (p_k - p_{k-1}) / Ts
+//!            - (f_k + f_{k-1}) / 2 - taubar_{k-1} ],
+//!
+//! with p = M nu, f by the trapezoidal rule, and taubar the generalised
+//! thrust actually applied over the interval (after saturation and thruster
+//! lag, see [`crate::allocation::ThrusterLag`]; feeding the commanded thrust
+//! with lagging thrusters makes the loop diverge, NOTES.md).
+//!
+//! One refinement beyond NOTES.md: the trapezoidal mean of f carries an
+//! O(Ts^2 f'') error (1e-2 N at 50 Hz in the paper's case, above the issue's
+//! 1e-3 N floor). It is removed with the end-corrected trapezoidal rule
+//! (Euler-Maclaurin), mean f = (f_k + f_{k-1})/2 - Ts/12 (f_dot_k - f_dot_{k-1}),
+//! f_dot = (df/dnu) nu_dot, nu_dot = M^-1 (f + tau + tauhat) at each end of the
+//! interval, which needs no differentiation of measurements: O(Ts^4). The
+//! thrust at the two ends is given by [`AppliedThrust`] (equal to the mean for
+//! a held command on ideal thrusters; [`crate::allocation::ThrusterLag`] gives
+//! all three for lagging ones). The correction is a feed-forward of measured
+//! quantities, so the stability for any alpha*dt is unchanged.
+
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use crate::allocation::LagInterval;
+use crate::model::VesselParams;
+
+/// Smallest accepted step, s. Below it the momentum difference is dominated
+/// by rounding.
+pub const DT_MIN_S: f64 = 1e-5;
+/// Largest accepted step, s. A longer gap (lost samples) is not differenced:
+/// the estimate is held and the sample starts a new difference.
+pub const DT_MAX_S: f64 = 1.0;
+/// Largest accepted per-axis gain, 1/s (any alpha*dt is stable; this only
+/// rejects typos).
+pub const ALPHA_MAX_PER_S: f64 = 1e6;
+
+/// Why the observer refused a gain or a sample; names the field and the value.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum ObserverError {
+    /// A per-axis gain alpha is negative, non-finite or above [`ALPHA_MAX_PER_S`].
+    #[error("observer gain `alpha_{axis}` = {value} 1/s is invalid: must be in [0, 1e6]")]
+    BadAlpha {
+        /// `u`, `v` or `r`.
+        axis: &'static str,
+        /// The rejected value.
+        value: f64,
+    },
+    /// The step is non-finite or outside [[`DT_MIN_S`], [`DT_MAX_S`]]: the
+    /// estimate is held and the sample starts a new difference.
+    #[error("observer step dt_s = {value} s is outside [1e-5, 1]: sample not differenced")]
+    BadDt {
+        /// The rejected step, s.
+        value: f64,
+    },
+    /// An input is NaN or infinite: the estimate is held and the next valid
+    /// sample starts a new difference.
+    #[error("observer input `{input}` = {value} is not finite")]
+    NonFinite {
+        /// `nu` or `applied_tau`.
+        input: &'static str,
+        /// The first non-finite component.
+        value: f64,
+    },
+}
+
+/// Momentum, drift force and its Jacobian at the previous sample.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+struct Sample {
+    momentum: Vector3<f64>,
+    drift_n: Vector3<f64>,
+    nu: Vector3<f64>,
+}
+
+/// Generalised thrust [N, N, N m] actually applied over the interval that
+/// just ended: its mean, and its values just after the start and just before
+/// the end of the interval.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct AppliedThrust {
+    /// Mean over the interval (taubar of the update), [N, N, N m].
+    pub mean_n: Vector3<f64>,
+    /// Value at the start of the interval, [N, N, N m].
+    pub start_n: Vector3<f64>,
+    /// Value at the end of the interval, [N, N, N m].
+    pub end_n: Vector3<f64>,
+}
+
+impl AppliedThrust {
+    /// A thrust held constant over the interval (ideal thrusters, zero-order hold).
+    pub fn held(tau_n: Vector3<f64>) -> Self {
+        Self {
+            mean_n: tau_n,
+            start_n: tau_n,
+            end_n: tau_n,
+        }
+    }
+
+    /// From the per-side output of [`crate::allocation::ThrusterLag::advance_interval`]
+    /// through tau_c = [F1 + F2, 0, B (F1 - F2) / 2] (eq. 9).
+    pub fn from_lag(model: &VesselParams, lag: &LagInterval) -> Self {
+        let tau = |(l, r): (f64, f64)| model.thrust_to_tau(l, r);
+        Self {
+            mean_n: tau(lag.mean_n),
+            start_n: tau(lag.start_n),
+            end_n: tau(lag.end_n),
+        }
+    }
+}
+
+/// The exact-discretised I&I disturbance observer (eqs. 16-19, corrected).
+///
+/// State is explicit and serialisable (snapshot/replay). The first `step`
+/// after construction or [`reset`](Self::reset) only stores the sample (a
+/// difference needs two) and returns the current estimate (zero).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DisturbanceObserver {
+    alpha_per_s: Vector3<f64>,
+    model: VesselParams,
+    estimate_n: Vector3<f64>,
+    prev: Option<Sample>,
+}
+
+impl DisturbanceObserver {
+    /// New observer with per-axis gains alpha = [alpha_u, alpha_v, alpha_r]
+    /// (1/s, each in [0, 1e6]; 0 freezes that axis at zero; the paper uses 500)
+    /// and the nominal model whose M, C, D it inverts.
+    pub fn new(alpha_per_s: Vector3<f64>, model: VesselParams) -> Result<Self, ObserverError> {
+        for (axis, value) in [
+            ("u", alpha_per_s.x),
+            ("v", alpha_per_s.y),
+            ("r", alpha_per_s.z),
+        ] {
+            if !(value.is_finite() && (0.0..=ALPHA_MAX_PER_S).contains(&value)) {
+                return Err(ObserverError::BadAlpha { axis, value });
+            }
+        }
+        Ok(Self {
+            alpha_per_s,
+            model,
+            estimate_n: Vector3::zeros(),
+            prev: None,
+        })
+    }
+
+    /// Per-axis gains [alpha_u, alpha_v, alpha_r], 1/s.
+    pub fn alpha_per_s(&self) -> Vector3<f64> {
+        self.alpha_per_s
+    }
+
+    /// Current estimate tauhat [N, N, N m].
+    pub fn estimate(&self) -> Vector3<f64> {
+        self.estimate_n
+    }
+
+    /// Forgets the estimate and the previous sample.
+    pub fn reset(&mut self) {
+        self.estimate_n = Vector3::zeros();
+        self.prev = None;
+    }
+
+    /// One observer update; returns the new estimate. A rejected sample
+    /// (see [`try_step`](Self::try_step)) returns the held estimate.
+    ///
+    /// - `nu`: body velocity [u, v, r] now (m/s, m/s, rad/s).
+    /// - `applied_tau_n`: mean generalised thrust [N, N, N m] actually
+    ///   applied over the interval that just ended.
+    /// - `dt_s`: length of that interval, s, in [1e-5, 1].
+    ///
+    /// The thrust is taken as held constant over the interval
+    /// ([`AppliedThrust::held`]); use [`step_interval`](Self::step_interval)
+    /// when it varied (thruster lag).
+    pub fn step(
+        &mut self,
+        nu: &Vector3<f64>,
+        applied_tau_n: &Vector3<f64>,
+        dt_s: f64,
+    ) -> Vector3<f64> {
+        self.try_step(nu, &AppliedThrust::held(*applied_tau_n), dt_s)
+            .unwrap_or(self.estimate_n)
+    }
+
+    /// As [`step`](Self::step) with the thrust's mean and end values over the interval.
+    pub fn step_interval(
+        &mut self,
+        nu: &Vector3<f64>,
+        applied: &AppliedThrust,
+        dt_s: f64,
+    ) -> Vector3<f64> {
+        self.try_step(nu, applied, dt_s).unwrap_or(self.estimate_n)
+    }
+
+    /// As [`step_interval`](Self::step_interval), but says why a sample was
+    /// rejected. On a bad dt the sample still primes the next difference; on
+    /// a non-finite input the previous sample is dropped.
+    pub fn try_step(
+        &mut self,
+        nu: &Vector3<f64>,
+        applied: &AppliedThrust,
+        dt_s: f64,
+    ) -> Result<Vector3<f64>, ObserverError> {
+        if let Some(value) = nu.iter().copied().find(|x| !x.is_finite()) {
+            self.prev = None;
+            return Err(ObserverError::NonFinite { input: "nu", value });
+        }
+        let all = applied
+            .mean_n
+            .iter()
+            .chain(applied.start_n.iter())
+            .chain(applied.end_n.iter());
+        if let Some(value) = all.copied().find(|x| !x.is_finite()) {
+            self.prev = None;
+            return Err(ObserverError::NonFinite {
+                input: "applied_tau",
+                value,
+            });
+        }
+        let now = Sample {
+            momentum: self.model.momentum(nu),
+            drift_n: self.model.drift_force(nu),
+            nu: *nu,
+        };
+        let prev = self.prev.replace(now);
+        if !(dt_s.is_finite() && (DT_MIN_S..=DT_MAX_S).contains(&dt_s)) {
+            return Err(ObserverError::BadDt { value: dt_s });
+        }
+        let Some(prev) = prev else {
+            return Ok(self.estimate_n);
+        };
+        // f_dot at both ends of the interval for the end-corrected trapezoid.
+        let f_dot_start = self.drift_rate(&prev.nu, &applied.start_n);
+        let f_dot_end = self.drift_rate(&now.nu, &applied.end_n);
+        let mean_f = 0.5 * (now.drift_n + prev.drift_n) - dt_s / 12.0 * (f_dot_end - f_dot_start);
+        // Mean of tau_d over the interval: momentum balance of eq. 6 integrated
+        // exactly for p, by the end-corrected trapezoidal rule for f.
+        let residual = (now.momentum - prev.momentum) / dt_s - mean_f - applied.mean_n;
+        for i in 0..3 {
+            // Exact ZOH discretisation of tauhat_dot = alpha (residual - tauhat) (eq. 19).
+            let phi = (-self.alpha_per_s[i] * dt_s).exp();
+            self.estimate_n[i] = phi * self.estimate_n[i] + (1.0 - phi) * residual[i];
+        }
+        Ok(self.estimate_n)
+    }
+
+    /// f_dot = (df/dnu) nu_dot with nu_dot = M^-1 (f + tau + tauhat) (eq. 6),
+    /// f = -C(nu) nu - D(nu) nu of [`VesselParams::drift_force`].
+    fn drift_rate(&self, nu: &Vector3<f64>, tau: &Vector3<f64>) -> Vector3<f64> {
+        let m = &self.model;
+        let (u, v, r) = (nu.x, nu.y, nu.z);
+        let a = m.acceleration(nu, &(tau + self.estimate_n));
+        let dm = m.m22_kg - m.m11_kg;
+        // Jacobian rows of f1 = m22 v r - d11(u) u, f2 = -m11 u r - d22(v) v,
+        // f3 = -(m22 - m11) u v - d33(r) r (d(|x| x)/dx = 2 |x|).
+        let j1 = Vector3::new(
+            -(m.d11_n_s_m + 2.0 * m.d11q_n_s2_m2 * u.abs()),
+            m.m22_kg * r,
+            m.m22_kg * v,
+        );
+        let j2 = Vector3::new(
+            -m.m11_kg * r,
+            -(m.d22_n_s_m + 2.0 * m.d22q_n_s2_m2 * v.abs()),
+            -m.m11_kg * u,
+        );
+        let j3 = Vector3::new(
+            -dm * v,
+            -dm * u,
+            -(m.d33_n_m_s + 2.0 * m.d33q_n_m_s2 * r.abs()),
+        );
+        Vector3::new(j1.dot(&a), j2.dot(&a), j3.dot(&a))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::VesselState;
+    use crate::control::test_plant::rk4_step;
+
+    /// Rich but bounded thrust: turns and speed changes (N, N, N m).
+    fn thrust(t: f64) -> Vector3<f64> {
+        Vector3::new(
+            80.0 + 60.0 * (0.7 * t).sin(),
+            0.0,
+            20.0 * (0.45 * t).sin() + 8.0 * (1.9 * t).cos(),
+        )
+    }
+
+    /// Runs the RK4 nominal plant with thrust held per sample (so the mean
+    /// applied thrust is exactly the held value) plus `tau_d(t)`, feeds the
+    /// observer, and returns (t_k, tauhat_k, tau_d(t_k)).
+    fn run(
+        obs: &mut DisturbanceObserver,
+        dt: f64,
+        duration: f64,
+        tau_d: &dyn Fn(f64) -> Vector3<f64>,
+    ) -> Vec<(f64, Vector3<f64>, Vector3<f64>)> {
+        let model = VesselParams::default();
+        let sub = 20;
+        let h = dt / sub as f64;
+        let mut s = VesselState::default();
+        let mut out = Vec::new();
+        let mut held = thrust(0.0);
+        obs.step(&s.nu(), &Vector3::zeros(), dt);
+        let n = (duration / dt).round() as usize;
+        for k in 1..=n {
+            let t0 = (k - 1) as f64 * dt;
+            for j in 0..sub {
+                let tj = t0 + j as f64 * h;
+                s = rk4_step(&model, &s, tj, h, &|t| held + tau_d(t));
+            }
+            let t = k as f64 * dt;
+            let est = obs.step(&s.nu(), &held, dt);
+            out.push((t, est, tau_d(t)));
+            held = thrust(t);
+        }
+        out
+    }
+
+    #[test]
+    fn constant_force_error_decays_as_exp_minus_alpha_t() {
+        // z(t) = -tau_d e^{-alpha t} (eq. 19 with tau_d_dot = 0, tauhat(0) = 0).
+        let alpha = Vector3::new(2.0, 1.0, 4.0);
+        let mut obs = DisturbanceObserver::new(alpha, VesselParams::default()).unwrap();
+        let td = Vector3::new(5.0, -3.0, 2.0);
+        let dt = 0.02;
+        let rows = run(&mut obs, dt, 6.0, &|_| td);
+        let mut worst = 0.0_f64;
+        for (t, est, _) in &rows {
+            for i in 0..3 {
+                // The first interval is [0, dt]: exact ZOH gives td (1 - e^{-alpha t_k}).
+                let analytic = -td[i] * (-alpha[i] * t).exp();
+                worst = worst.max((est[i] - td[i] - analytic).abs());
+            }
+        }
+        // Tolerance: for a constant force the exact ZOH filter reproduces
+        // e^{-alpha t} exactly; what remains is the end-corrected trapezoid for f
+        // (O(dt^4)) and the first interval, where f_dot uses the estimate 0
+        // instead of tau_d (cancels to first order in the end difference).
+        // Measured 4.0e-5 N; bound 1e-4 N = 0.002 % of the 5 N force.
+        eprintln!("constant force: max deviation {worst:.3e} N");
+        assert!(
+            worst < 1e-4,
+            "max deviation from the analytic e^-alpha t curve: {worst} N"
+        );
+    }
+
+    #[test]
+    fn slowly_varying_force_follows_first_order_lag() {
+        // tau_d = A sin(w t): z_dot = -alpha z - A w cos(w t), z(0) = 0 (tau_d(0) = 0).
+        // Analytic: z(t) = -A w / (alpha^2 + w^2) [alpha cos wt + w sin wt - alpha e^{-alpha t}].
+        let (a, w) = (4.0, 0.5);
+        let alpha = 3.0;
+        let mut obs =
+            DisturbanceObserver::new(Vector3::repeat(alpha), VesselParams::default()).unwrap();
+        let dt = 0.01;
+        let rows = run(&mut obs, dt, 10.0, &|t| Vector3::repeat(a * (w * t).sin()));
+        let mut worst = 0.0_f64;
+        for (t, est, td) in &rows {
+            let z = -a * w / (alpha * alpha + w * w)
+                * (alpha * (w * t).cos() + w * (w * t).sin() - alpha * (-alpha * t).exp());
+            worst = worst.max((est.x - td.x - z).abs());
+        }
+        // Tolerance: the filter sees interval means of tau_d; against the
+        // continuous eq. 19 that is O(alpha A w^2 dt^2) = 3e-5 N here, plus the
+        // quadrature term of the constant case (< 4e-5 N). Measured 3.1e-5 N;
+        // bound 1e-4 N. The steady lag itself, A w / alpha = 0.67 N, is part
+        // of the analytic curve, so the rate alpha is what is checked.
+        eprintln!("slowly varying force: max deviation {worst:.3e} N");
+        assert!(
+            worst < 1e-4,
+            "max deviation from eq. 19 solution: {worst} N"
+        );
+    }
+
+    /// Max error over the first and the last third of a run.
+    fn head_tail(rows: &[(f64, Vector3<f64>, Vector3<f64>)]) -> (f64, f64) {
+        let n = rows.len() / 3;
+        let max = |r: &[(f64, Vector3<f64>, Vector3<f64>)]| {
+            r.iter().map(|(_, e, d)| (e - d).norm()).fold(0.0, f64::max)
+        };
+        (max(&rows[..n]), max(&rows[2 * n..]))
+    }
+
+    #[test]
+    fn stable_at_alpha_dt_100() {
+        // The paper's alpha = 500 at the boat's 5 Hz: phi = e^-100, the estimate
+        // is the interval residual from the first difference on.
+        let mut obs =
+            DisturbanceObserver::new(Vector3::repeat(500.0), VesselParams::default()).unwrap();
+        let td = Vector3::new(1.0, 0.5, -0.3);
+        let rows = run(&mut obs, 0.2, 180.0, &|_| td);
+        let (head, tail) = head_tail(&rows);
+        eprintln!("alpha dt 100: head {head:.3e} N, tail {tail:.3e} N");
+        // Only the end-corrected trapezoid error remains, dt^4 |f^(4)| / 720
+        // (measured 1.8e-3 N at dt = 0.2 s with this 140 N thrust sweep); 1e-2 N
+        // is 0.01 % of the thrust. Not growing: tail within 1.5x of head.
+        assert!(head < 1e-2 && tail < 1e-2, "head {head} N, tail {tail} N");
+        assert!(
+            tail <= 1.5 * head,
+            "error grows: head {head} N, tail {tail} N"
+        );
+    }
+
+    #[test]
+    fn stable_at_alpha_dt_ten_thousand() {
+        let mut obs =
+            DisturbanceObserver::new(Vector3::repeat(1e4), VesselParams::default()).unwrap();
+        let td = Vector3::new(2.0, 0.0, 1.0);
+        let rows = run(&mut obs, 1.0, 600.0, &|_| td);
+        let (head, tail) = head_tail(&rows);
+        eprintln!("alpha dt 1e4: head {head:.3e} N, tail {tail:.3e} N");
+        // dt = 1 s (5x slower than the boat's sensors) against thrust harmonics
+        // up to 1.9 rad/s: the quadrature error is O(1) N (measured 0.97 N),
+        // bounded by 5 N (3.5 % of the thrust sweep) and not growing.
+        assert!(
+            head.is_finite() && head < 5.0 && tail < 5.0,
+            "head {head} N, tail {tail} N"
+        );
+        assert!(
+            tail <= 1.5 * head,
+            "error grows: head {head} N, tail {tail} N"
+        );
+    }
+
+    #[test]
+    fn forward_euler_diverges_where_exact_discretisation_does_not() {
+        // xi_{k+1} = xi_k - dt alpha (f + tau + tauhat_k), tauhat = xi + alpha p:
+        // error recursion z_{k+1} = (1 - alpha dt) z_k, |1 - 100| > 1.
+        let model = VesselParams::default();
+        let (alpha, dt) = (500.0, 0.2);
+        let td = Vector3::new(1.0, 0.0, 0.0);
+        let mut s = VesselState::default();
+        let mut xi = -alpha * model.momentum(&s.nu());
+        let mut exact = DisturbanceObserver::new(Vector3::repeat(alpha), model.clone()).unwrap();
+        exact.step(&s.nu(), &Vector3::zeros(), dt);
+        let held = Vector3::new(50.0, 0.0, 5.0);
+        let mut euler_err = 0.0;
+        for k in 0..10 {
+            let nu = s.nu();
+            let tauhat = xi + alpha * model.momentum(&nu);
+            xi -= dt * alpha * (model.drift_force(&nu) + held + tauhat);
+            for j in 0..20 {
+                s = rk4_step(&model, &s, k as f64 * dt + j as f64 * 0.01, 0.01, &|_| {
+                    held + td
+                });
+            }
+            euler_err = (xi + alpha * model.momentum(&s.nu()) - td).norm();
+            exact.step(&s.nu(), &held, dt);
+        }
+        assert!(
+            euler_err > 1e10,
+            "forward Euler error after 10 steps: {euler_err}"
+        );
+        assert!(
+            (exact.estimate() - td).norm() < 0.5,
+            "exact: {}",
+            exact.estimate()
+        );
+    }
+
+    #[test]
+    fn bad_dt_holds_estimate_and_reprimes() {
+        let mut obs =
+            DisturbanceObserver::new(Vector3::repeat(5.0), VesselParams::default()).unwrap();
+        let nu = Vector3::new(1.0, 0.0, 0.0);
+        let hold = Vector3::new(77.6, 0.0, 0.0); // exactly balances linear damping
+        obs.step(&nu, &hold, 0.02);
+        obs.step(&nu, &(hold - Vector3::new(3.0, 0.0, 0.0)), 0.02);
+        let before = obs.estimate();
+        assert!((before.x - 3.0 * (1.0 - (-0.1f64).exp())).abs() < 1e-9);
+        for bad in [0.0, -0.01, f64::NAN, 5.0] {
+            let e = obs
+                .try_step(&nu, &AppliedThrust::held(hold), bad)
+                .unwrap_err();
+            assert!(matches!(e, ObserverError::BadDt { .. }), "{e}");
+            assert_eq!(obs.estimate(), before);
+        }
+    }
+
+    #[test]
+    fn non_finite_input_is_rejected_naming_it() {
+        let mut obs =
+            DisturbanceObserver::new(Vector3::repeat(5.0), VesselParams::default()).unwrap();
+        let e = obs
+            .try_step(
+                &Vector3::new(f64::NAN, 0.0, 0.0),
+                &AppliedThrust::default(),
+                0.02,
+            )
+            .unwrap_err();
+        assert!(matches!(e, ObserverError::NonFinite { input: "nu", .. }));
+        let e = obs
+            .try_step(
+                &Vector3::zeros(),
+                &AppliedThrust::held(Vector3::new(0.0, f64::INFINITY, 0.0)),
+                0.02,
+            )
+            .unwrap_err();
+        assert!(
+            matches!(e, ObserverError::NonFinite { input: "applied_tau", value } if value.is_infinite())
+        );
+        assert_eq!(obs.estimate(), Vector3::zeros());
+    }
+
+    #[test]
+    fn negative_alpha_is_refused_naming_the_axis() {
+        let e = DisturbanceObserver::new(Vector3::new(1.0, -2.0, 1.0), VesselParams::default())
+            .unwrap_err();
+        assert_eq!(
+            e,
+            ObserverError::BadAlpha {
+                axis: "v",
+                value: -2.0
+            }
+        );
+    }
+}

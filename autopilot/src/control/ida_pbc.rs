@@ -1,0 +1,737 @@
+//! The paper's energy-based (IDA-PBC) trajectory tracker, as corrected in
+//! NOTES.md, "Control law (eqs. 33-38), corrected".
+//!
+//! A look-ahead point p_r = p + delta [cos psi, sin psi] is steered onto the
+//! tracked point p_t(t) in two directions by surge force and yaw moment; the
+//! sway velocity is left to its own damped zero dynamics (S22's middle entry
+//! is 0). The closed loop is port-Hamiltonian (eq. 39) with desired energy
+//! H_d = 1/2 p~^T M^-1 p~ + zeta^T Kd zeta (eq. 40), non-increasing without
+//! saturation and disturbance.
+//!
+//! ## Kd1 = Kd2 is enforced
+//! The kinematics give zeta_dot a term -S(r) zeta, which is energy-neutral
+//! for V_d = zeta^T Kd zeta only when Kd1 = Kd2 (zeta^T Kd S(r) zeta =
+//! (Kd2 - Kd1) r zeta1 zeta2, NOTES.md). The general coupling form (an extra
+//! (Kd2/Kd1 - 1) r zeta2 in u_d, which makes S11 skew for any Kd) was tried:
+//! it is right in continuous time but feeds r_dot, hence tau_r, into tau_u,
+//! and from the paper's start ([2, -4], yaw moment 3e4 N m in the first
+//! sample) it diverges at 50 Hz with Kd = (1.0, 1.3), where the law below
+//! converges. So [`IdaPbcGains::validate`] refuses Kd1 != Kd2 and the law
+//! is exactly NOTES.md's.
+//!
+//! ## CG compensation (issue 2)
+//! With the look-ahead point on p_d, the CG sits delta behind the reference.
+//! With `cg_comp` the tracked point is p_t = p_d + delta w(s) t_hat, t_hat =
+//! pd_dot / |pd_dot|, s = |pd_dot|, so the look-ahead point leads the
+//! reference by delta along the path and the CG (delta behind the look-ahead
+//! point along the heading) lands on p_d when the heading follows the path.
+//! w(s) is a C2 smootherstep from 0 at s <= v_min/2 to 1 at s >= v_min: no
+//! shift (and no division) for a slow or stopped reference. Velocity and
+//! acceleration of p_t are analytic (they need the reference's jerk).
+
+use nalgebra::Vector2;
+use serde::{Deserialize, Serialize};
+
+use super::{ControlError, ControlInput, ControlOutput, Controller, ControllerKind};
+use crate::guidance::RefSample;
+use crate::model::VesselParams;
+use crate::state::{rotation, skew};
+
+/// Tunable gains of the IDA-PBC tracker. JSON/TOML names are the field names.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct IdaPbcGains {
+    /// Kd1, potential gain along the body x axis (eq. 30), 1/s. Range (0, 50].
+    pub kd1: f64,
+    /// Kd2, potential gain along the body y axis (eq. 30), 1/s. Range (0, 50];
+    /// must equal `kd1` (module docs: the energy argument of eq. 40 needs it).
+    pub kd2: f64,
+    /// S22_11, surge damping injection (eq. 38), N s/m, < 0. Also bounded by
+    /// the loop rate: 1 + s22_u Ts / m11 in (-1, 1) (see `crate::params`).
+    pub s22_u: f64,
+    /// S22_33, yaw damping injection (eq. 38), N m s, < 0. Loop-rate bound as for surge.
+    pub s22_r: f64,
+    /// delta, distance of the look-ahead point ahead of the CG, m. Range (0, 10].
+    /// Positive: the sway zero dynamics are stable in forward motion (NOTES.md).
+    pub delta_m: f64,
+    /// Track p_d + delta t_hat so the CG, not the look-ahead point, lands on the path.
+    pub cg_comp: bool,
+    /// Reference speed above which the CG shift is complete, m/s (it fades
+    /// smoothly to zero at half this speed). Range [0.01, 10].
+    pub cg_comp_min_speed_m_s: f64,
+}
+
+impl Default for IdaPbcGains {
+    /// Gains tuned for the default boat with thrust limits at 50 Hz (NOTES.md,
+    /// "Gains that worked on the realistic case"): Kd 1.2, S22 diag(-500, 0, -60),
+    /// delta 0.5 m, CG compensation on.
+    fn default() -> Self {
+        Self {
+            kd1: 1.2,
+            kd2: 1.2,
+            s22_u: -500.0,
+            s22_r: -60.0,
+            delta_m: 0.5,
+            cg_comp: true,
+            cg_comp_min_speed_m_s: 0.2,
+        }
+    }
+}
+
+impl IdaPbcGains {
+    /// The paper's simulation gains (sec. 5.1): Kd = diag(0.65, 0.65),
+    /// S22 = diag(-500, 0, -1700), delta 0.5 m, no CG compensation.
+    pub fn paper() -> Self {
+        Self {
+            kd1: 0.65,
+            kd2: 0.65,
+            s22_u: -500.0,
+            s22_r: -1700.0,
+            delta_m: 0.5,
+            cg_comp: false,
+            ..Self::default()
+        }
+    }
+
+    /// Range checks that do not depend on the loop rate (that check is in
+    /// [`crate::params::Params::validate`]).
+    pub fn validate(&self) -> Result<(), ControlError> {
+        let checks: [(&'static str, f64, bool, &'static str); 6] = [
+            (
+                "kd1",
+                self.kd1,
+                in_oc(self.kd1, 0.0, 50.0),
+                "must be in (0, 50]",
+            ),
+            (
+                "kd2",
+                self.kd2,
+                in_oc(self.kd2, 0.0, 50.0),
+                "must be in (0, 50]",
+            ),
+            (
+                "s22_u",
+                self.s22_u,
+                self.s22_u.is_finite() && self.s22_u < 0.0 && self.s22_u >= -1e5,
+                "must be in [-100000, 0)",
+            ),
+            (
+                "s22_r",
+                self.s22_r,
+                self.s22_r.is_finite() && self.s22_r < 0.0 && self.s22_r >= -1e5,
+                "must be in [-100000, 0)",
+            ),
+            (
+                "delta_m",
+                self.delta_m,
+                in_oc(self.delta_m, 0.0, 10.0),
+                "must be in (0, 10]",
+            ),
+            (
+                "cg_comp_min_speed_m_s",
+                self.cg_comp_min_speed_m_s,
+                self.cg_comp_min_speed_m_s.is_finite()
+                    && (0.01..=10.0).contains(&self.cg_comp_min_speed_m_s),
+                "must be in [0.01, 10]",
+            ),
+        ];
+        for (gain, value, ok, reason) in checks {
+            if !ok {
+                return Err(ControlError::BadGain {
+                    gain,
+                    value,
+                    reason,
+                });
+            }
+        }
+        if self.kd2 != self.kd1 {
+            return Err(ControlError::BadGain {
+                gain: "kd2",
+                value: self.kd2,
+                reason: "must equal kd1: H_d of eq. 40 is non-increasing only for Kd1 = Kd2 (NOTES.md)",
+            });
+        }
+        Ok(())
+    }
+}
+
+fn in_oc(x: f64, lo: f64, hi: f64) -> bool {
+    x.is_finite() && x > lo && x <= hi
+}
+
+/// Every intermediate of one IDA-PBC step, for logging and tests.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct IdaPbcTerms {
+    /// Tracked point p_t (p_d, or p_d shifted by the CG compensation), N-E, m.
+    pub tracked_pos_m: Vector2<f64>,
+    /// Look-ahead point p_r = p + delta [cos psi, sin psi], N-E, m.
+    pub lookahead_pos_m: Vector2<f64>,
+    /// zeta = R^T (p_r - p_t), body frame, m.
+    pub zeta_m: Vector2<f64>,
+    /// zeta_dot, m/s.
+    pub zeta_dot_m_s: Vector2<f64>,
+    /// Desired surge u_d (eq. 34), m/s.
+    pub u_d_m_s: f64,
+    /// Desired yaw rate r_d (eq. 34), rad/s.
+    pub r_d_rad_s: f64,
+    /// Analytic u_d_dot, m/s^2.
+    pub u_d_dot_m_s2: f64,
+    /// Analytic r_d_dot, rad/s^2.
+    pub r_d_dot_rad_s2: f64,
+    /// Surge force tau_u (eq. 38), N.
+    pub tau_u_n: f64,
+    /// Yaw moment tau_r (eq. 38), N m.
+    pub tau_r_n_m: f64,
+    /// Kinetic part 1/2 p~^T M^-1 p~ of H_d, J.
+    pub hd_kinetic_j: f64,
+    /// Potential part zeta^T Kd zeta of H_d, J.
+    pub hd_potential_j: f64,
+}
+
+/// The IDA-PBC tracker (eqs. 33-40, corrected). Memoryless: the law is a
+/// static function of the input, so `dt_s` is ignored and `reset` only clears
+/// the logged terms.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct IdaPbcController {
+    gains: IdaPbcGains,
+    model: VesselParams,
+    #[serde(skip)]
+    last: Option<IdaPbcTerms>,
+}
+
+impl IdaPbcController {
+    /// New tracker; refuses gains outside their ranges (error names the gain).
+    pub fn new(gains: IdaPbcGains, model: VesselParams) -> Result<Self, ControlError> {
+        gains.validate()?;
+        Ok(Self {
+            gains,
+            model,
+            last: None,
+        })
+    }
+
+    /// Gains in use.
+    pub fn gains(&self) -> &IdaPbcGains {
+        &self.gains
+    }
+
+    /// Replaces the gains after validating them (the old ones stay on error).
+    pub fn set_gains(&mut self, gains: IdaPbcGains) -> Result<(), ControlError> {
+        gains.validate()?;
+        self.gains = gains;
+        Ok(())
+    }
+
+    /// Terms of the last successful step.
+    pub fn last_terms(&self) -> Option<IdaPbcTerms> {
+        self.last
+    }
+
+    /// The point the look-ahead point tracks, with velocity and acceleration:
+    /// p_d itself, or p_d + delta w(s) t_hat with CG compensation.
+    pub fn tracked_point(
+        &self,
+        reference: &RefSample,
+    ) -> (Vector2<f64>, Vector2<f64>, Vector2<f64>) {
+        if !self.gains.cg_comp {
+            return (reference.pos_m, reference.vel_m_s, reference.acc_m_s2);
+        }
+        let (g, g_dot, g_ddot) = cg_shift(
+            reference,
+            self.gains.delta_m,
+            self.gains.cg_comp_min_speed_m_s,
+        );
+        (
+            reference.pos_m + g,
+            reference.vel_m_s + g_dot,
+            reference.acc_m_s2 + g_ddot,
+        )
+    }
+
+    /// The control law; `None` on a non-finite input.
+    pub fn compute(&self, input: &ControlInput) -> Option<IdaPbcTerms> {
+        input.check().ok()?;
+        let IdaPbcGains {
+            kd1,
+            kd2,
+            s22_u,
+            s22_r,
+            delta_m: delta,
+            ..
+        } = self.gains;
+        let m = &self.model;
+        let s = &input.state;
+        let nu = s.nu();
+        let (u, v, r) = (nu.x, nu.y, nu.z);
+        let tauhat = input.disturbance_n;
+
+        let (pt, pt_dot, pt_ddot) = self.tracked_point(&input.reference);
+        let rt = rotation(s.psi_rad).transpose();
+        let heading = Vector2::new(s.psi_rad.cos(), s.psi_rad.sin());
+        // Look-ahead point and its body-frame error (sec. 4.2, Appendix A corrected).
+        let pr = s.position() + delta * heading;
+        let zeta = rt * (pr - pt);
+        // w = R^T pt_dot and d/dt w = -S(r) w + R^T pt_ddot.
+        let w = rt * pt_dot;
+        let w_dot = -skew(r) * w + rt * pt_ddot;
+        // zeta_dot = -S(r) zeta + [u, v + delta r] - R^T pt_dot (NOTES.md).
+        let zeta_dot = -skew(r) * zeta + Vector2::new(u, v + delta * r) - w;
+        // f = -C(nu) nu - D(nu) nu; sway row of eq. 6 (no sway thrust) gives v_dot.
+        let f = m.drift_force(&nu);
+        let v_dot = (f.y + tauhat.y) / m.m22_kg;
+
+        // Desired yaw rate (eq. 34) and its analytic derivative.
+        let r_d = (-2.0 * kd2 * zeta.y - v + w.y) / delta;
+        let r_d_dot = (-2.0 * kd2 * zeta_dot.y - v_dot + w_dot.y) / delta;
+        // Yaw row of eq. 38: [C nu + D nu]_3 - tauhat_3 + m33 r_d_dot - 2 delta Kd2 zeta2 + S22_33 r~.
+        let tau_r = -f.z - tauhat.z + m.m33_kg_m2 * r_d_dot - 2.0 * delta * kd2 * zeta.y
+            + s22_r * (r - r_d);
+
+        // Desired surge (eq. 34) and its analytic derivative.
+        let u_d = -2.0 * kd1 * zeta.x + w.x;
+        let u_d_dot = -2.0 * kd1 * zeta_dot.x + w_dot.x;
+        // Surge row of eq. 38: [C nu + D nu]_1 - tauhat_1 + m11 u_d_dot - 2 Kd1 zeta1 + S22_11 u~.
+        let tau_u = -f.x - tauhat.x + m.m11_kg * u_d_dot - 2.0 * kd1 * zeta.x + s22_u * (u - u_d);
+
+        // Desired Hamiltonian (eq. 40); p~ = M [u - u_d, 0, r - r_d] (v_d = v).
+        let hd_kinetic = 0.5 * (m.m11_kg * (u - u_d).powi(2) + m.m33_kg_m2 * (r - r_d).powi(2));
+        let hd_potential = kd1 * zeta.x * zeta.x + kd2 * zeta.y * zeta.y;
+        let terms = IdaPbcTerms {
+            tracked_pos_m: pt,
+            lookahead_pos_m: pr,
+            zeta_m: zeta,
+            zeta_dot_m_s: zeta_dot,
+            u_d_m_s: u_d,
+            r_d_rad_s: r_d,
+            u_d_dot_m_s2: u_d_dot,
+            r_d_dot_rad_s2: r_d_dot,
+            tau_u_n: tau_u,
+            tau_r_n_m: tau_r,
+            hd_kinetic_j: hd_kinetic,
+            hd_potential_j: hd_potential,
+        };
+        [tau_u, tau_r, hd_kinetic]
+            .iter()
+            .all(|x| x.is_finite())
+            .then_some(terms)
+    }
+}
+
+impl Controller for IdaPbcController {
+    fn step(&mut self, input: &ControlInput, _dt_s: f64) -> ControlOutput {
+        self.last = self.compute(input);
+        match self.last {
+            Some(t) => ControlOutput {
+                tau_u_n: t.tau_u_n,
+                tau_r_n_m: t.tau_r_n_m,
+                tracking_error_m: t.zeta_m,
+                hd_j: t.hd_kinetic_j + t.hd_potential_j,
+            },
+            None => ControlOutput::default(),
+        }
+    }
+
+    fn reset(&mut self) {
+        self.last = None;
+    }
+
+    fn kind(&self) -> ControllerKind {
+        ControllerKind::IdaPbc
+    }
+}
+
+/// CG-compensation shift g = delta phi(s) v, phi = w(s)/s, s = |v|, and its
+/// first two time derivatives, for the reference velocity v = pd_dot,
+/// acceleration a and jerk j:
+/// g_dot = delta (phi' s_dot v + phi a),
+/// g_ddot = delta (phi'' s_dot^2 v + phi' s_ddot v + 2 phi' s_dot a + phi j),
+/// s_dot = v.a / s, s_ddot = (a.a + v.j - s_dot^2) / s.
+/// Zero (with zero derivatives) below half of `min_speed_m_s`.
+pub fn cg_shift(
+    reference: &RefSample,
+    delta_m: f64,
+    min_speed_m_s: f64,
+) -> (Vector2<f64>, Vector2<f64>, Vector2<f64>) {
+    let (v, a, j) = (reference.vel_m_s, reference.acc_m_s2, reference.jerk_m_s3);
+    let s = v.norm();
+    let (s_lo, s_hi) = (0.5 * min_speed_m_s, min_speed_m_s);
+    // Also catches a NaN speed.
+    if s.is_nan() || s <= s_lo {
+        return (Vector2::zeros(), Vector2::zeros(), Vector2::zeros());
+    }
+    // Smootherstep w(x) = 6x^5 - 15x^4 + 10x^3 on x = (s - s_lo) / (s_hi - s_lo).
+    let width = s_hi - s_lo;
+    let (w, w1, w2) = if s >= s_hi {
+        (1.0, 0.0, 0.0)
+    } else {
+        let x = (s - s_lo) / width;
+        (
+            x * x * x * (x * (6.0 * x - 15.0) + 10.0),
+            30.0 * x * x * (1.0 - x) * (1.0 - x) / width,
+            60.0 * x * (1.0 - x) * (1.0 - 2.0 * x) / (width * width),
+        )
+    };
+    let phi = w / s;
+    let phi1 = w1 / s - w / (s * s);
+    let phi2 = w2 / s - 2.0 * w1 / (s * s) + 2.0 * w / (s * s * s);
+    let s_dot = v.dot(&a) / s;
+    let s_ddot = (a.dot(&a) + v.dot(&j) - s_dot * s_dot) / s;
+    let g = delta_m * phi * v;
+    let g_dot = delta_m * (phi1 * s_dot * v + phi * a);
+    let g_ddot =
+        delta_m * (phi2 * s_dot * s_dot * v + phi1 * s_ddot * v + 2.0 * phi1 * s_dot * a + phi * j);
+    (g, g_dot, g_ddot)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::VesselState;
+    use crate::allocation::{Allocator, ThrusterLag};
+    use crate::control::test_plant::{Loop, Row, bow, paper_disturbance, rms};
+    use crate::guidance::RefSample;
+    use crate::observer::DisturbanceObserver;
+    use nalgebra::Vector3;
+
+    fn paper_start() -> VesselState {
+        VesselState {
+            north_m: 2.0,
+            east_m: -4.0,
+            ..Default::default()
+        }
+    }
+
+    /// The paper's scenario (sec. 5.1) on the RK4 nominal plant: ideal
+    /// thrusters, exact state, eq. 49 disturbance, observer alpha = 500.
+    fn paper_run(gains: IdaPbcGains, ctrl_hz: f64, duration_s: f64, with_dist: bool) -> Vec<Row> {
+        let model = VesselParams::default();
+        let mut ctrl = IdaPbcController::new(gains, model.clone()).unwrap();
+        let zero = |_t: f64| Vector3::zeros();
+        let dist: &dyn Fn(f64) -> Vector3<f64> = if with_dist { &paper_disturbance } else { &zero };
+        let reference = |t: f64| bow(t, 1.0);
+        let mut lp = Loop {
+            model: model.clone(),
+            ctrl: &mut ctrl,
+            observer: with_dist
+                .then(|| DisturbanceObserver::new(Vector3::repeat(500.0), model.clone()).unwrap()),
+            allocator: Allocator::ideal(&model),
+            lag: ThrusterLag::ideal(),
+            ctrl_dt_s: 1.0 / ctrl_hz,
+            plant_dt_s: 1e-3,
+            reference: &reference,
+            disturbance: dist,
+        };
+        lp.run(paper_start(), duration_s)
+    }
+
+    #[test]
+    fn paper_case_50hz_lookahead_rms_below_5mm() {
+        let g = IdaPbcGains::paper();
+        let rows = paper_run(g, 50.0, 60.0, true);
+        assert!(
+            rows.iter().all(|r| !r.saturated),
+            "ideal thrusters never saturate"
+        );
+        let e = rms(&rows, 20.0, |r| r.lookahead_error_m(g.delta_m));
+        // Floor of issue 2: 0.005 m; NOTES.md measured 1.5e-3 m at 50 Hz.
+        assert!(e <= 0.005, "look-ahead RMS after 20 s at 50 Hz: {e} m");
+        eprintln!("paper 50 Hz: look-ahead RMS {e:.3e} m");
+    }
+
+    #[test]
+    fn paper_case_1khz_lookahead_rms_below_2e_4() {
+        let g = IdaPbcGains::paper();
+        let rows = paper_run(g, 1000.0, 40.0, true);
+        let e = rms(&rows, 20.0, |r| r.lookahead_error_m(g.delta_m));
+        // NOTES.md: 8e-5 m at 1 kHz; the sampling error scales with Ts, so
+        // 20x smaller than the 50 Hz floor is the bound.
+        assert!(e <= 2.5e-4, "look-ahead RMS after 20 s at 1 kHz: {e} m");
+        eprintln!("paper 1 kHz: look-ahead RMS {e:.3e} m");
+    }
+
+    #[test]
+    fn observer_error_small_in_paper_case() {
+        let rows = paper_run(IdaPbcGains::paper(), 50.0, 40.0, true);
+        let e = rms(&rows, 20.0, |r| (r.tauhat - r.tau_d).norm());
+        // Issue 2 floor: rms_observer_error_n <= 1e-3 N.
+        assert!(e <= 1e-3, "observer RMS error: {e} N");
+        eprintln!("paper 50 Hz: observer RMS error {e:.3e} N");
+    }
+
+    /// Ideal run without disturbance or observer (the H_d and Kd claims).
+    fn ideal_run(gains: IdaPbcGains, ctrl_hz: f64, duration_s: f64) -> Vec<Row> {
+        paper_run(gains, ctrl_hz, duration_s, false)
+    }
+
+    /// Largest one-sample rise of H_d over rows with t >= from_s, J.
+    fn max_hd_rise(rows: &[Row], from_s: f64) -> f64 {
+        rows.windows(2)
+            .filter(|w| w[0].t_s >= from_s)
+            .map(|w| w[1].out.hd_j - w[0].out.hd_j)
+            .fold(f64::MIN, f64::max)
+    }
+
+    #[test]
+    fn hd_non_increasing_at_1khz_ideal() {
+        let rows = ideal_run(IdaPbcGains::paper(), 1000.0, 30.0);
+        let rise = max_hd_rise(&rows, 0.0);
+        let h0 = rows[0].out.hd_j;
+        eprintln!("1 kHz: H_d(0) = {h0:.3e} J, largest one-sample rise {rise:.3e} J");
+        // eq. 41: dH_d/dt = -4 zeta^T Kd^2 zeta + nu~^T S22 nu~ <= 0 in continuous
+        // time. Sampled and held, the loop settles on an O(Ts) residual
+        // (look-ahead 8e-5 m) in which H_d (1e-7..6e-6 J) moves by O(Ts^3) per
+        // sample: the force error of the hold is O(Ts), p~ is O(Ts), and it acts
+        // for Ts. Tolerance 1e-7 J (1.5e-11 of H_d(0) = 6.7e3 J), from t = 0.
+        assert!(rise <= 1e-7, "H_d rose by {rise} J in one sample");
+        assert!(rows.last().unwrap().out.hd_j < 1e-5 * h0);
+    }
+
+    #[test]
+    fn hd_non_increasing_at_50hz_after_first_second() {
+        let rows = paper_run(IdaPbcGains::paper(), 50.0, 40.0, true);
+        let rise = max_hd_rise(&rows, 1.0);
+        eprintln!("50 Hz with observer: largest one-sample rise of H_d after 1 s {rise:.3e} J");
+        // Same O(Ts^3) argument scaled from 1 kHz: 1e-7 J (20 ms / 1 ms)^3 = 8e-4 J.
+        // Before 1 s the first samples ask 2.9e4 N m with |S22_r| Ts / m33 = 0.76:
+        // the sampled loop is far from the continuous one and H_d may rise by a
+        // few per cent per sample (measured 0.8 J at 53 J), hence the start at 1 s.
+        assert!(
+            rise <= 1e-7 * 20f64.powi(3),
+            "H_d rose by {rise} J in one sample"
+        );
+    }
+
+    #[test]
+    fn sway_zero_dynamics_stay_bounded() {
+        let model = VesselParams::default();
+        let rows = paper_run(IdaPbcGains::paper(), 50.0, 60.0, true);
+        assert!(rows.iter().all(|r| r.state.is_finite()));
+        // Sway row of eq. 6: m22 v_dot = -m11 u r - d22 v + tau_d2, a stable first-order
+        // filter of the Coriolis input: |v| <= sup(m11 |u r| + |tau_d2|) / d22
+        // once the state at 5 s has decayed (time constant m22/d22 = 1 s, 5 s -> e^-5).
+        let late: Vec<&Row> = rows.iter().filter(|r| r.t_s >= 5.0).collect();
+        let sup_ur = late
+            .iter()
+            .map(|r| (r.state.u_m_s * r.state.r_rad_s).abs())
+            .fold(0.0, f64::max);
+        let v5 = late[0].state.v_m_s.abs();
+        let bound = (model.m11_kg * sup_ur + 0.01) / model.d22_n_s_m + v5 * (-5.0f64).exp();
+        let vmax = rows
+            .iter()
+            .filter(|r| r.t_s >= 10.0)
+            .map(|r| r.state.v_m_s.abs())
+            .fold(0.0, f64::max);
+        eprintln!("sway: max |v| after 10 s {vmax:.3} m/s, bound {bound:.3} m/s");
+        assert!(
+            vmax <= bound,
+            "sway {vmax} m/s exceeds the zero-dynamics bound {bound} m/s"
+        );
+    }
+
+    #[test]
+    fn cg_compensation_brings_cg_onto_the_path() {
+        let off = IdaPbcGains::paper();
+        let on = IdaPbcGains {
+            cg_comp: true,
+            ..off
+        };
+        let rows_off = paper_run(off, 50.0, 60.0, true);
+        let rows_on = paper_run(on, 50.0, 60.0, true);
+        let cg_off = rms(&rows_off, 20.0, |r| r.cg_error_m());
+        let cg_on = rms(&rows_on, 20.0, |r| r.cg_error_m());
+        let la_on = rms(&rows_on, 20.0, |r| {
+            (r.state.position() + on.delta_m * heading(r) - tracked(&on, r)).norm()
+        });
+        // What the tangent shift cannot remove: the CG sits delta behind the
+        // look-ahead point along the heading, the shift puts it along the path
+        // tangent; they differ by the sideslip angle beta = atan2(v, u), so the
+        // CG is off by 2 delta sin(beta / 2) plus the look-ahead error.
+        let slip = rms(&rows_on, 20.0, |r| {
+            2.0 * on.delta_m * (r.state.v_m_s.atan2(r.state.u_m_s) / 2.0).sin()
+        });
+        eprintln!(
+            "CG RMS: {cg_off:.4} m without, {cg_on:.4} m with compensation; look-ahead {la_on:.4} m, sideslip term {slip:.4} m"
+        );
+        // Without: the CG sits delta behind by construction.
+        assert!((cg_off - off.delta_m).abs() < 0.01, "{cg_off}");
+        // With: no more than the sideslip term plus the look-ahead error.
+        assert!(
+            cg_on <= slip + la_on + 1e-3,
+            "CG RMS with compensation {cg_on} m"
+        );
+        assert!(
+            cg_on < 0.3 * off.delta_m,
+            "CG RMS with compensation {cg_on} m"
+        );
+    }
+
+    fn heading(r: &Row) -> Vector2<f64> {
+        Vector2::new(r.state.psi_rad.cos(), r.state.psi_rad.sin())
+    }
+
+    fn tracked(g: &IdaPbcGains, r: &Row) -> Vector2<f64> {
+        IdaPbcController::new(*g, VesselParams::default())
+            .unwrap()
+            .tracked_point(&r.reference)
+            .0
+    }
+
+    #[test]
+    fn larger_kd_converges_faster() {
+        // NOTES.md: time to 0.1 m is 9.1 s at Kd 0.25 and 0.9 s at Kd 2.5 (unlimited thrust).
+        let settle = |kd: f64| -> f64 {
+            let rows = ideal_run(
+                IdaPbcGains {
+                    kd1: kd,
+                    kd2: kd,
+                    ..IdaPbcGains::paper()
+                },
+                1000.0,
+                20.0,
+            );
+            let last_bad = rows
+                .iter()
+                .rposition(|r| r.lookahead_error_m(0.5) > 0.1)
+                .unwrap_or(0);
+            rows[(last_bad + 1).min(rows.len() - 1)].t_s
+        };
+        let (slow, fast) = (settle(0.25), settle(2.5));
+        eprintln!("time to 0.1 m: {slow:.2} s at Kd 0.25, {fast:.2} s at Kd 2.5");
+        assert!(fast < slow / 3.0, "Kd 2.5: {fast} s, Kd 0.25: {slow} s");
+    }
+
+    #[test]
+    fn cg_shift_derivatives_match_finite_differences() {
+        let h = 1e-5;
+        for t in [0.7, 3.3, 12.1] {
+            let (_, gd, gdd) = cg_shift(&bow(t, 1.0), 0.5, 0.2);
+            let (gp, gdp, _) = cg_shift(&bow(t + h, 1.0), 0.5, 0.2);
+            let (gm, gdm, _) = cg_shift(&bow(t - h, 1.0), 0.5, 0.2);
+            assert!(
+                ((gp - gm) / (2.0 * h) - gd).norm() < 1e-6,
+                "g_dot at t = {t}"
+            );
+            assert!(
+                ((gdp - gdm) / (2.0 * h) - gdd).norm() < 1e-5,
+                "g_ddot at t = {t}"
+            );
+        }
+    }
+
+    /// Straight line along north-east accelerating from rest at 0.1 m/s^2.
+    fn ramp(t: f64) -> RefSample {
+        let d = Vector2::new(0.6, 0.8);
+        RefSample {
+            pos_m: d * 0.05 * t * t,
+            vel_m_s: d * 0.1 * t,
+            acc_m_s2: d * 0.1,
+            jerk_m_s3: Vector2::zeros(),
+        }
+    }
+
+    #[test]
+    fn cg_shift_fades_smoothly_through_the_speed_threshold() {
+        let h = 1e-5;
+        // Speed 0.1 t crosses the fade band [0.1, 0.2] m/s for t in [1, 2] s.
+        for t in [0.5, 1.0 + 1e-3, 1.3, 1.5, 1.9, 2.5] {
+            let (g, gd, gdd) = cg_shift(&ramp(t), 0.5, 0.2);
+            let (gp, gdp, _) = cg_shift(&ramp(t + h), 0.5, 0.2);
+            let (gm, gdm, _) = cg_shift(&ramp(t - h), 0.5, 0.2);
+            assert!(g.norm() <= 0.5 + 1e-12);
+            assert!(
+                ((gp - gm) / (2.0 * h) - gd).norm() < 1e-6,
+                "g_dot at t = {t}"
+            );
+            assert!(
+                ((gdp - gdm) / (2.0 * h) - gdd).norm() < 1e-4,
+                "g_ddot at t = {t}"
+            );
+        }
+        let (g0, _, _) = cg_shift(&ramp(0.0), 0.5, 0.2);
+        assert_eq!(g0, Vector2::zeros(), "no shift (and no NaN) at rest");
+        let (g3, _, _) = cg_shift(&ramp(3.0), 0.5, 0.2);
+        assert!(
+            (g3 - Vector2::new(0.3, 0.4)).norm() < 1e-12,
+            "full shift delta t_hat above the threshold"
+        );
+    }
+
+    #[test]
+    fn non_finite_input_gives_zero_force() {
+        let mut c = IdaPbcController::new(IdaPbcGains::default(), VesselParams::default()).unwrap();
+        let mut input = ControlInput {
+            state: paper_start(),
+            reference: bow(0.0, 1.0),
+            disturbance_n: Vector3::zeros(),
+        };
+        input.state.r_rad_s = f64::NAN;
+        assert_eq!(c.step(&input, 0.02), ControlOutput::default());
+        assert!(c.last_terms().is_none());
+        assert!(matches!(
+            input.check(),
+            Err(ControlError::NonFinite {
+                input: "state.r_rad_s",
+                ..
+            })
+        ));
+    }
+
+    #[test]
+    fn unequal_kd_is_refused_naming_kd2() {
+        let g = IdaPbcGains {
+            kd1: 1.0,
+            kd2: 1.3,
+            ..IdaPbcGains::default()
+        };
+        let e = IdaPbcController::new(g, VesselParams::default()).unwrap_err();
+        assert!(
+            matches!(e, ControlError::BadGain { gain: "kd2", value, .. } if value == 1.3),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn positive_damping_injection_is_refused() {
+        let g = IdaPbcGains {
+            s22_r: 10.0,
+            ..IdaPbcGains::default()
+        };
+        assert!(matches!(
+            g.validate(),
+            Err(ControlError::BadGain { gain: "s22_r", .. })
+        ));
+    }
+
+    #[test]
+    fn law_balances_at_equilibrium() {
+        // On the path with the desired velocities, only the model terms remain:
+        // straight line north at 1 m/s with the look-ahead point on p_d: tau_u = d11 u.
+        let m = VesselParams::default();
+        let c = IdaPbcController::new(
+            IdaPbcGains {
+                cg_comp: false,
+                ..IdaPbcGains::default()
+            },
+            m.clone(),
+        )
+        .unwrap();
+        let input = ControlInput {
+            state: VesselState {
+                north_m: -0.5,
+                u_m_s: 1.0,
+                ..Default::default()
+            },
+            reference: RefSample {
+                vel_m_s: Vector2::new(1.0, 0.0),
+                ..Default::default()
+            },
+            disturbance_n: Vector3::zeros(),
+        };
+        let t = c.compute(&input).unwrap();
+        assert!(t.zeta_m.norm() < 1e-12 && t.hd_kinetic_j < 1e-20);
+        assert!(
+            (t.tau_u_n - m.d11_n_s_m).abs() < 1e-9 && t.tau_r_n_m.abs() < 1e-9,
+            "{t:?}"
+        );
+    }
+}
