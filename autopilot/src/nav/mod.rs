@@ -1,0 +1,1171 @@
+//! State estimator: IMU (50-100 Hz) and RTK GNSS (5-10 Hz, optional
+//! dual-antenna heading) fused by an extended Kalman filter into
+//! [`VesselState`] (x, y, psi, u, v, r) with covariance (issue 3, "The
+//! autopilot loop"; NOTES.md, "Real platform").
+//!
+//! # Filter
+//! Eight states in the local North-East frame: position, heading, velocity
+//! over ground, gyro bias, and the two horizontal accelerometer biases (the
+//! accelerometer biases make dead reckoning through a GNSS dropout an order
+//! of magnitude better). The IMU drives the prediction (strapdown
+//! mechanisation, [`ekf`] module doc); GNSS position, velocity and heading
+//! are measurements. The GNSS antenna lever arm is modelled
+//! ([`NavConfig::gnss_antenna_body_m`]); the IMU is taken to sit at the CG,
+//! level.
+//!
+//! Outputs: x, y, psi from the filter; u, v = R(psi)^T v_ne; r = the gyro
+//! minus the estimated bias, through a first-order low-pass
+//! ([`NavConfig::yaw_rate_lowpass_s`]).
+//!
+//! # Heading
+//! - Dual-antenna heading in a sample: the first one sets psi, later ones are
+//!   heading measurements.
+//! - Otherwise, when the GNSS speed is above [`NavConfig::course_min_speed_m_s`],
+//!   the course over ground is used as a heading measurement whose noise
+//!   covers the unknown sideslip and current ([`NavConfig::course_sideslip_std_rad`]
+//!   plus [`NavConfig::course_sideslip_per_yaw_rate_s`] times |r|, plus the
+//!   velocity noise over the speed); the first such course sets psi. In
+//!   turns the accelerometer also makes heading observable through the
+//!   filter (the measured acceleration must rotate into the GNSS velocity
+//!   change).
+//! - Else the gyro integrates. Until psi has been set once, health is
+//!   [`NavHealth::Initialising`] with [`InitStage::Heading`]: a boat without
+//!   dual antenna must move (above the course speed) before it can arm.
+//!   Without dual antenna, true sideslip cannot be told from a heading error
+//!   on a straight course: u, v and psi carry a bias of up to the sideslip
+//!   angle there (stated, measured in the tests).
+//!
+//! # Time and latency
+//! Every sample carries its time of validity; nothing reads a clock. The
+//! estimator keeps an event log of the last [`NavConfig::latency_buffer_s`]
+//! seconds (IMU samples and GNSS samples, each with the filter state before
+//! it). A GNSS sample older than the newest IMU sample is inserted at its own
+//! time and the later events are replayed: the result is identical to
+//! having received it without latency. A GNSS sample newer than the newest
+//! IMU sample waits in a queue until the IMU passes its time; if the IMU is
+//! stale it is applied after coasting (constant velocity and yaw rate). A
+//! sample older than the log is refused with [`NavError::TooLate`].
+//!
+//! # Health
+//! [`Estimator::health`] is the single verdict for arming and failsafes:
+//! `Ok` only with fresh IMU, a fused GNSS position within
+//! [`NavLimits::gnss_timeout_s`], aligned heading and uncertainty below the
+//! limits. A GNSS outage is `DeadReckoning` (the filter integrates the IMU
+//! and its covariance grows) until the position or heading std passes its
+//! limit: then `Uncertain`. No IMU for [`NavLimits::imu_timeout_s`] is
+//! `Stale { input: Imu }`. Never NaN: bad samples are refused with a
+//! [`NavError`] that names the input and field.
+//!
+//! # Example
+//! ```
+//! use autopilot::nav::{Estimator, GnssSample, ImuSample, NavConfig, NavHealth};
+//! let mut nav = Estimator::new(NavConfig::default()).unwrap();
+//! for k in 0..=100 {
+//!     let t = k as f64 * 0.02;
+//!     nav.predict_imu(&ImuSample { time_s: t, gyro_z_rad_s: 0.0, accel_fwd_m_s2: 0.0, accel_stbd_m_s2: 0.0 }).unwrap();
+//!     if k % 10 == 0 {
+//!         nav.update_gnss(&GnssSample {
+//!             time_s: t, north_m: 1.0, east_m: 2.0, horizontal_accuracy_m: 0.02,
+//!             velocity_ne_m_s: Some([0.0, 0.0]), speed_accuracy_m_s: 0.02,
+//!             heading_rad: Some(0.5),
+//!         }).unwrap();
+//!     }
+//! }
+//! assert_eq!(nav.health(2.0), NavHealth::Ok);
+//! let est = nav.estimate(2.0).unwrap();
+//! assert!((est.state.north_m - 1.0).abs() < 0.05 && est.position_std_m < 0.05);
+//! ```
+
+mod ekf;
+#[cfg(test)]
+mod tests;
+
+use std::collections::VecDeque;
+use std::fmt;
+
+use nalgebra::{Matrix6, SMatrix, Vector2};
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use crate::state::{VesselState, rotation};
+use ekf::{Applied, BAX, BAY, BG, Core, E, N, NX, PSI, Part, VE, VN};
+
+/// Most GNSS samples held while waiting for the IMU to catch up.
+const MAX_PENDING_GNSS: usize = 64;
+/// Most events kept in the latency log, whatever the IMU rate.
+const MAX_LOG_EVENTS: usize = 10_000;
+
+/// The estimator's inputs, named in errors and in [`NavHealth::Stale`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum NavInput {
+    /// The inertial measurement unit (gyro and accelerometer).
+    Imu,
+    /// The GNSS receiver (position, velocity, dual-antenna heading).
+    Gnss,
+}
+
+impl fmt::Display for NavInput {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            NavInput::Imu => "IMU",
+            NavInput::Gnss => "GNSS",
+        })
+    }
+}
+
+/// Why a sample or a configuration was refused. Carries the bad value.
+#[derive(Clone, Debug, PartialEq, Error)]
+pub enum NavError {
+    /// A field is NaN or infinite.
+    #[error("{input} sample field `{field}` is not finite ({value})")]
+    NonFinite {
+        /// Which input.
+        input: NavInput,
+        /// Field name as spelled in the sample struct.
+        field: &'static str,
+        /// The rejected value.
+        value: f64,
+    },
+    /// A field is outside its physical range.
+    #[error("{input} sample field `{field}` = {value} is outside [{min}, {max}]")]
+    OutOfRange {
+        /// Which input.
+        input: NavInput,
+        /// Field name as spelled in the sample struct.
+        field: &'static str,
+        /// The rejected value.
+        value: f64,
+        /// Smallest accepted value.
+        min: f64,
+        /// Largest accepted value.
+        max: f64,
+    },
+    /// An IMU sample not after the previous one, or a GNSS sample whose time
+    /// was already fused (duplicate).
+    #[error("{input} sample at t = {time_s} s is not after the previous one at {last_time_s} s")]
+    OutOfOrder {
+        /// Which input.
+        input: NavInput,
+        /// Time of validity of the refused sample, s.
+        time_s: f64,
+        /// Time of the sample it collides with, s.
+        last_time_s: f64,
+    },
+    /// A GNSS sample older than the latency log: it cannot be placed.
+    #[error(
+        "{input} sample at t = {time_s} s is older than the latency buffer (oldest {oldest_s} s)"
+    )]
+    TooLate {
+        /// Which input.
+        input: NavInput,
+        /// Time of validity of the refused sample, s.
+        time_s: f64,
+        /// Oldest time the log can still take, s.
+        oldest_s: f64,
+    },
+    /// A configuration value is out of range.
+    #[error("nav config `{field}` = {value} is invalid: {reason}")]
+    InvalidConfig {
+        /// Field name as spelled in the TOML file.
+        field: &'static str,
+        /// The rejected value.
+        value: f64,
+        /// What the value must satisfy.
+        reason: &'static str,
+    },
+}
+
+/// One IMU sample: yaw gyro and horizontal specific force, body frame.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ImuSample {
+    /// Time of validity, s (the end of the interval the values average over).
+    /// Strictly increasing from sample to sample.
+    pub time_s: f64,
+    /// Gyro about the body z (down) axis, rad/s, positive turning to
+    /// starboard, bias included. |value| <= [`NavConfig::gyro_range_rad_s`].
+    pub gyro_z_rad_s: f64,
+    /// Specific force along the body x (forward) axis, m/s^2, level (no
+    /// gravity component). |value| <= [`NavConfig::accel_range_m_s2`].
+    pub accel_fwd_m_s2: f64,
+    /// Specific force along the body y (starboard) axis, m/s^2, level.
+    /// |value| <= [`NavConfig::accel_range_m_s2`].
+    pub accel_stbd_m_s2: f64,
+}
+
+/// One GNSS sample in the local North-East frame (the caller converts
+/// latitude and longitude, see `crate::geo`).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct GnssSample {
+    /// Time of validity, s, on the same time base as the IMU. May lag the
+    /// IMU by up to [`NavConfig::latency_buffer_s`].
+    pub time_s: f64,
+    /// North position of the antenna, m. |value| <= [`NavConfig::position_range_m`].
+    pub north_m: f64,
+    /// East position of the antenna, m. |value| <= [`NavConfig::position_range_m`].
+    pub east_m: f64,
+    /// Horizontal position accuracy, 1 sigma per axis, m, in [0, 10000];
+    /// raised to [`NavConfig::gnss_position_std_floor_m`].
+    pub horizontal_accuracy_m: f64,
+    /// Velocity over ground [north, east] of the antenna, m/s, if the
+    /// receiver gives it. Each |component| <= [`NavConfig::velocity_range_m_s`].
+    pub velocity_ne_m_s: Option<[f64; 2]>,
+    /// Velocity accuracy, 1 sigma per axis, m/s, in [0, 100]; raised to
+    /// [`NavConfig::gnss_velocity_std_floor_m_s`]. Unused without velocity.
+    pub speed_accuracy_m_s: f64,
+    /// Dual-antenna heading of the hull's forward axis, rad, from north,
+    /// clockwise, in [-2 pi, 2 pi]; None when the receiver has none.
+    pub heading_rad: Option<f64>,
+}
+
+/// Timeouts and uncertainty limits behind [`NavHealth`].
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct NavLimits {
+    /// No IMU sample for longer than this is [`NavHealth::Stale`], s. Range (0, 10].
+    pub imu_timeout_s: f64,
+    /// No fused GNSS position for longer than this is
+    /// [`NavHealth::DeadReckoning`], s. Range (0, 60].
+    pub gnss_timeout_s: f64,
+    /// Position std (worst axis, 1 sigma) above this is
+    /// [`NavHealth::Uncertain`] (failsafe), m. Range (0, 1000].
+    pub max_position_std_m: f64,
+    /// Heading std above this is [`NavHealth::Uncertain`], rad. Range (0, pi].
+    pub max_heading_std_rad: f64,
+}
+
+impl Default for NavLimits {
+    fn default() -> Self {
+        Self {
+            imu_timeout_s: 0.2,
+            gnss_timeout_s: 1.0,
+            max_position_std_m: 1.0,
+            max_heading_std_rad: 0.2,
+        }
+    }
+}
+
+/// Estimator configuration: sensor noise, GNSS geometry, latency, limits.
+///
+/// Defaults: a MEMS IMU on a small boat (noise densities a few times the
+/// datasheet values of consumer parts, to cover vibration) and an RTK
+/// receiver (2 cm, 2 cm/s).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct NavConfig {
+    /// Gyro white noise density, rad/s/sqrt(Hz). Range (0, 1].
+    pub gyro_noise_rad_s_sqrt_hz: f64,
+    /// Accelerometer white noise density, m/s^2/sqrt(Hz). Range (0, 10].
+    pub accel_noise_m_s2_sqrt_hz: f64,
+    /// Gyro bias random walk, rad/s/sqrt(s). Range [0, 1].
+    pub gyro_bias_walk_rad_s_sqrt_s: f64,
+    /// Accelerometer bias random walk, m/s^2/sqrt(s). Range [0, 10].
+    pub accel_bias_walk_m_s2_sqrt_s: f64,
+    /// Gyro bias std at start, rad/s. Range (0, 1].
+    pub gyro_bias_init_std_rad_s: f64,
+    /// Accelerometer bias std at start, m/s^2. Range (0, 10].
+    pub accel_bias_init_std_m_s2: f64,
+    /// Smallest GNSS position std used, m. Range (0, 100].
+    pub gnss_position_std_floor_m: f64,
+    /// Smallest GNSS velocity std used, m/s. Range (0, 10].
+    pub gnss_velocity_std_floor_m_s: f64,
+    /// Dual-antenna heading std, rad. Range (0, 1].
+    pub gnss_heading_std_rad: f64,
+    /// GNSS antenna position relative to the CG, [forward, starboard], m.
+    /// Each in [-50, 50].
+    pub gnss_antenna_body_m: [f64; 2],
+    /// Below this GNSS speed the course is not used as heading, m/s. Range (0, 20].
+    pub course_min_speed_m_s: f64,
+    /// Std of course minus heading on a straight run (sideslip, current), rad. Range (0, 1].
+    pub course_sideslip_std_rad: f64,
+    /// Extra course-minus-heading std per rad/s of yaw rate (sideslip grows in turns), s. Range [0, 10].
+    pub course_sideslip_per_yaw_rate_s: f64,
+    /// Innovation gate: a measurement whose normalised innovation squared
+    /// exceeds the square of this is refused. Range [1, 100].
+    pub innovation_gate_sigma: f64,
+    /// After this many consecutive refused GNSS positions the position is
+    /// re-set from GNSS. Range [1, 1000].
+    pub gnss_reject_reset_count: u32,
+    /// Acceleration noise density while coasting without IMU, m/s^2/sqrt(Hz). Range (0, 100].
+    pub coast_accel_noise_m_s2_sqrt_hz: f64,
+    /// Yaw-rate noise density while coasting without IMU, rad/s/sqrt(Hz). Range (0, 10].
+    pub coast_yaw_rate_noise_rad_s_sqrt_hz: f64,
+    /// IMU steps longer than this are coasted (the sample is not integrated
+    /// across a gap), s. Range (0, 1].
+    pub imu_max_step_s: f64,
+    /// Length of the event log that absorbs GNSS latency, s. Range [0, 5].
+    pub latency_buffer_s: f64,
+    /// Time constant of the low-pass on the yaw-rate output r, s; 0 = none. Range [0, 1].
+    pub yaw_rate_lowpass_s: f64,
+    /// Gyro samples beyond +-this are refused, rad/s. Range (0, 100].
+    pub gyro_range_rad_s: f64,
+    /// Accelerometer samples beyond +-this are refused, m/s^2. Range (0, 1000].
+    pub accel_range_m_s2: f64,
+    /// GNSS positions beyond +-this from the local origin are refused, m. Range (0, 1e7].
+    pub position_range_m: f64,
+    /// GNSS velocity components beyond +-this are refused, m/s. Range (0, 1000].
+    pub velocity_range_m_s: f64,
+    /// Health timeouts and uncertainty limits.
+    pub limits: NavLimits,
+}
+
+impl Default for NavConfig {
+    fn default() -> Self {
+        Self {
+            gyro_noise_rad_s_sqrt_hz: 1.0e-3,
+            accel_noise_m_s2_sqrt_hz: 0.03,
+            gyro_bias_walk_rad_s_sqrt_s: 1.0e-4,
+            accel_bias_walk_m_s2_sqrt_s: 1.0e-3,
+            gyro_bias_init_std_rad_s: 0.02,
+            accel_bias_init_std_m_s2: 0.2,
+            gnss_position_std_floor_m: 0.01,
+            gnss_velocity_std_floor_m_s: 0.01,
+            gnss_heading_std_rad: 0.01,
+            gnss_antenna_body_m: [0.0, 0.0],
+            course_min_speed_m_s: 0.5,
+            course_sideslip_std_rad: 0.1,
+            course_sideslip_per_yaw_rate_s: 0.5,
+            innovation_gate_sigma: 5.0,
+            gnss_reject_reset_count: 10,
+            coast_accel_noise_m_s2_sqrt_hz: 0.5,
+            coast_yaw_rate_noise_rad_s_sqrt_hz: 0.1,
+            imu_max_step_s: 0.1,
+            latency_buffer_s: 0.5,
+            yaw_rate_lowpass_s: 0.05,
+            gyro_range_rad_s: 35.0,
+            accel_range_m_s2: 160.0,
+            position_range_m: 1.0e6,
+            velocity_range_m_s: 50.0,
+            limits: NavLimits::default(),
+        }
+    }
+}
+
+fn check_range(
+    field: &'static str,
+    value: f64,
+    min: f64,
+    max: f64,
+    open_min: bool,
+) -> Result<(), NavError> {
+    let ok = value.is_finite() && value <= max && if open_min { value > min } else { value >= min };
+    if ok {
+        Ok(())
+    } else {
+        Err(NavError::InvalidConfig {
+            field,
+            value,
+            reason: if open_min {
+                "must be finite, above the minimum and at most the maximum of its documented range"
+            } else {
+                "must be finite and within its documented range"
+            },
+        })
+    }
+}
+
+impl NavLimits {
+    /// Checks every field against its documented range.
+    pub fn validate(&self) -> Result<(), NavError> {
+        check_range("limits.imu_timeout_s", self.imu_timeout_s, 0.0, 10.0, true)?;
+        check_range(
+            "limits.gnss_timeout_s",
+            self.gnss_timeout_s,
+            0.0,
+            60.0,
+            true,
+        )?;
+        check_range(
+            "limits.max_position_std_m",
+            self.max_position_std_m,
+            0.0,
+            1000.0,
+            true,
+        )?;
+        check_range(
+            "limits.max_heading_std_rad",
+            self.max_heading_std_rad,
+            0.0,
+            std::f64::consts::PI,
+            true,
+        )
+    }
+}
+
+impl NavConfig {
+    /// Checks every field against its documented range.
+    pub fn validate(&self) -> Result<(), NavError> {
+        check_range(
+            "gyro_noise_rad_s_sqrt_hz",
+            self.gyro_noise_rad_s_sqrt_hz,
+            0.0,
+            1.0,
+            true,
+        )?;
+        check_range(
+            "accel_noise_m_s2_sqrt_hz",
+            self.accel_noise_m_s2_sqrt_hz,
+            0.0,
+            10.0,
+            true,
+        )?;
+        check_range(
+            "gyro_bias_walk_rad_s_sqrt_s",
+            self.gyro_bias_walk_rad_s_sqrt_s,
+            0.0,
+            1.0,
+            false,
+        )?;
+        check_range(
+            "accel_bias_walk_m_s2_sqrt_s",
+            self.accel_bias_walk_m_s2_sqrt_s,
+            0.0,
+            10.0,
+            false,
+        )?;
+        check_range(
+            "gyro_bias_init_std_rad_s",
+            self.gyro_bias_init_std_rad_s,
+            0.0,
+            1.0,
+            true,
+        )?;
+        check_range(
+            "accel_bias_init_std_m_s2",
+            self.accel_bias_init_std_m_s2,
+            0.0,
+            10.0,
+            true,
+        )?;
+        check_range(
+            "gnss_position_std_floor_m",
+            self.gnss_position_std_floor_m,
+            0.0,
+            100.0,
+            true,
+        )?;
+        check_range(
+            "gnss_velocity_std_floor_m_s",
+            self.gnss_velocity_std_floor_m_s,
+            0.0,
+            10.0,
+            true,
+        )?;
+        check_range(
+            "gnss_heading_std_rad",
+            self.gnss_heading_std_rad,
+            0.0,
+            1.0,
+            true,
+        )?;
+        check_range(
+            "gnss_antenna_body_m[0]",
+            self.gnss_antenna_body_m[0],
+            -50.0,
+            50.0,
+            false,
+        )?;
+        check_range(
+            "gnss_antenna_body_m[1]",
+            self.gnss_antenna_body_m[1],
+            -50.0,
+            50.0,
+            false,
+        )?;
+        check_range(
+            "course_min_speed_m_s",
+            self.course_min_speed_m_s,
+            0.0,
+            20.0,
+            true,
+        )?;
+        check_range(
+            "course_sideslip_std_rad",
+            self.course_sideslip_std_rad,
+            0.0,
+            1.0,
+            true,
+        )?;
+        check_range(
+            "course_sideslip_per_yaw_rate_s",
+            self.course_sideslip_per_yaw_rate_s,
+            0.0,
+            10.0,
+            false,
+        )?;
+        check_range(
+            "innovation_gate_sigma",
+            self.innovation_gate_sigma,
+            1.0,
+            100.0,
+            false,
+        )?;
+        check_range(
+            "gnss_reject_reset_count",
+            f64::from(self.gnss_reject_reset_count),
+            1.0,
+            1000.0,
+            false,
+        )?;
+        check_range(
+            "coast_accel_noise_m_s2_sqrt_hz",
+            self.coast_accel_noise_m_s2_sqrt_hz,
+            0.0,
+            100.0,
+            true,
+        )?;
+        check_range(
+            "coast_yaw_rate_noise_rad_s_sqrt_hz",
+            self.coast_yaw_rate_noise_rad_s_sqrt_hz,
+            0.0,
+            10.0,
+            true,
+        )?;
+        check_range("imu_max_step_s", self.imu_max_step_s, 0.0, 1.0, true)?;
+        check_range("latency_buffer_s", self.latency_buffer_s, 0.0, 5.0, false)?;
+        check_range(
+            "yaw_rate_lowpass_s",
+            self.yaw_rate_lowpass_s,
+            0.0,
+            1.0,
+            false,
+        )?;
+        check_range("gyro_range_rad_s", self.gyro_range_rad_s, 0.0, 100.0, true)?;
+        check_range("accel_range_m_s2", self.accel_range_m_s2, 0.0, 1000.0, true)?;
+        check_range("position_range_m", self.position_range_m, 0.0, 1.0e7, true)?;
+        check_range(
+            "velocity_range_m_s",
+            self.velocity_range_m_s,
+            0.0,
+            1000.0,
+            true,
+        )?;
+        self.limits.validate()
+    }
+}
+
+/// What the estimator still waits for before it can be healthy.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum InitStage {
+    /// No IMU sample yet.
+    Imu,
+    /// No GNSS fix yet.
+    GnssFix,
+    /// Heading unknown: needs a dual-antenna heading, or motion above
+    /// [`NavConfig::course_min_speed_m_s`].
+    Heading,
+}
+
+/// The estimator's verdict at a time: arm only on `Ok`; `Stale` and
+/// `Uncertain` are failsafe conditions.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub enum NavHealth {
+    /// Fresh inputs, heading aligned, uncertainty within the limits.
+    Ok,
+    /// Not yet usable; names what is missing.
+    Initialising {
+        /// The first missing piece.
+        waiting_for: InitStage,
+    },
+    /// No fused GNSS position for longer than [`NavLimits::gnss_timeout_s`]:
+    /// position from the IMU alone, uncertainty still within the limits.
+    DeadReckoning {
+        /// Time of the last fused GNSS position, s.
+        since_s: f64,
+    },
+    /// An input stopped: no sample for longer than its timeout.
+    Stale {
+        /// The silent input.
+        input: NavInput,
+        /// Time since its last sample, s.
+        age_s: f64,
+    },
+    /// Position or heading std above its limit (after a long dropout, or a
+    /// poor fix).
+    Uncertain {
+        /// Position std, worst axis, 1 sigma, m.
+        position_std_m: f64,
+        /// Heading std, 1 sigma, rad.
+        heading_std_rad: f64,
+    },
+}
+
+impl NavHealth {
+    /// True only for [`NavHealth::Ok`] (the arming check).
+    pub fn is_ok(&self) -> bool {
+        matches!(self, NavHealth::Ok)
+    }
+
+    /// True for the failsafe conditions: [`NavHealth::Stale`] and [`NavHealth::Uncertain`].
+    pub fn is_failsafe(&self) -> bool {
+        matches!(self, NavHealth::Stale { .. } | NavHealth::Uncertain { .. })
+    }
+}
+
+impl fmt::Display for NavHealth {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            NavHealth::Ok => write!(f, "estimator ok"),
+            NavHealth::Initialising { waiting_for } => {
+                let what = match waiting_for {
+                    InitStage::Imu => "IMU",
+                    InitStage::GnssFix => "GNSS fix",
+                    InitStage::Heading => "heading (dual antenna, or move faster)",
+                };
+                write!(f, "estimator initialising: waiting for {what}")
+            }
+            NavHealth::DeadReckoning { since_s } => {
+                write!(f, "estimator dead reckoning since t = {since_s:.1} s")
+            }
+            NavHealth::Stale { input, age_s } => {
+                write!(f, "estimator: {input} stale for {age_s:.2} s")
+            }
+            NavHealth::Uncertain {
+                position_std_m,
+                heading_std_rad,
+            } => write!(
+                f,
+                "estimator uncertain: position std {position_std_m:.2} m, heading std {:.1} deg",
+                heading_std_rad.to_degrees()
+            ),
+        }
+    }
+}
+
+/// The state estimate at a requested time, with its uncertainty.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct NavEstimate {
+    /// Time the estimate is for, s (as asked).
+    pub time_s: f64,
+    /// Time of validity of the filter state it was extrapolated from, s
+    /// (the newest IMU sample, or coasting point).
+    pub filter_time_s: f64,
+    /// x, y, psi (wrapped to (-pi, pi]), u, v over ground, r.
+    pub state: VesselState,
+    /// Covariance of [north, east, psi, u, v, r] (the order of
+    /// [`VesselState`]'s fields), SI units squared.
+    pub covariance: Matrix6<f64>,
+    /// Position std along the worst axis, 1 sigma, m.
+    pub position_std_m: f64,
+    /// Heading std, 1 sigma, rad.
+    pub heading_std_rad: f64,
+    /// Velocity-over-ground std along the worst axis, 1 sigma, m/s.
+    pub velocity_std_m_s: f64,
+    /// Yaw-rate std, 1 sigma, rad/s.
+    pub yaw_rate_std_rad_s: f64,
+    /// Velocity over ground [north, east], m/s.
+    pub velocity_ne_m_s: [f64; 2],
+    /// Estimated gyro bias, rad/s.
+    pub gyro_bias_rad_s: f64,
+    /// Estimated accelerometer bias [forward, starboard], m/s^2.
+    pub accel_bias_m_s2: [f64; 2],
+    /// The heading has been set (dual antenna or course); before that psi,
+    /// u and v are meaningless (heading std is pi).
+    pub heading_aligned: bool,
+}
+
+/// What [`Estimator::update_gnss`] did with a sample.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum GnssOutcome {
+    /// First fix: position (and velocity) set from this sample.
+    Initialised,
+    /// Fused; each flag is true when the innovation gate refused that part
+    /// (an absent part is never gated).
+    Fused {
+        /// Position refused by the gate.
+        position_gated: bool,
+        /// Velocity refused by the gate.
+        velocity_gated: bool,
+        /// Heading (dual antenna or course) refused by the gate.
+        heading_gated: bool,
+    },
+    /// Position re-set from GNSS after
+    /// [`NavConfig::gnss_reject_reset_count`] consecutive gated positions.
+    Reinitialised,
+    /// Newer than the newest IMU sample: held until the IMU passes its time.
+    Queued,
+}
+
+impl From<Applied> for GnssOutcome {
+    fn from(a: Applied) -> Self {
+        match a {
+            Applied::Initialised => GnssOutcome::Initialised,
+            Applied::Reinitialised => GnssOutcome::Reinitialised,
+            Applied::Fused {
+                position,
+                velocity,
+                heading,
+            } => GnssOutcome::Fused {
+                position_gated: position == Part::Gated,
+                velocity_gated: velocity == Part::Gated,
+                heading_gated: heading == Part::Gated,
+            },
+        }
+    }
+}
+
+/// One entry of the latency log.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+enum Event {
+    Imu(ImuSample),
+    Coast { time_s: f64 },
+    Gnss(GnssSample),
+}
+
+impl Event {
+    fn time_s(&self) -> f64 {
+        match self {
+            Event::Imu(s) => s.time_s,
+            Event::Coast { time_s } => *time_s,
+            Event::Gnss(g) => g.time_s,
+        }
+    }
+}
+
+/// An event and the filter state just before it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+struct Logged {
+    before: Core,
+    event: Event,
+}
+
+/// The IMU + GNSS extended Kalman filter (module doc). Serialisable: a
+/// snapshot restores it exactly, latency log included.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Estimator {
+    config: NavConfig,
+    core: Core,
+    log: VecDeque<Logged>,
+    pending: Vec<GnssSample>,
+    last_imu_s: Option<f64>,
+}
+
+fn finite(input: NavInput, field: &'static str, value: f64) -> Result<(), NavError> {
+    if value.is_finite() {
+        Ok(())
+    } else {
+        Err(NavError::NonFinite {
+            input,
+            field,
+            value,
+        })
+    }
+}
+
+fn in_range(
+    input: NavInput,
+    field: &'static str,
+    value: f64,
+    min: f64,
+    max: f64,
+) -> Result<(), NavError> {
+    finite(input, field, value)?;
+    if (min..=max).contains(&value) {
+        Ok(())
+    } else {
+        Err(NavError::OutOfRange {
+            input,
+            field,
+            value,
+            min,
+            max,
+        })
+    }
+}
+
+impl Estimator {
+    /// A fresh estimator (health `Initialising`) after validating `config`.
+    pub fn new(config: NavConfig) -> Result<Self, NavError> {
+        config.validate()?;
+        Ok(Self {
+            config,
+            core: Core::new(),
+            log: VecDeque::new(),
+            pending: Vec::new(),
+            last_imu_s: None,
+        })
+    }
+
+    /// The configuration in use.
+    pub fn config(&self) -> &NavConfig {
+        &self.config
+    }
+
+    /// Replaces the health limits (e.g. from a PARAM_SET) after validation.
+    pub fn set_limits(&mut self, limits: NavLimits) -> Result<(), NavError> {
+        limits.validate()?;
+        self.config.limits = limits;
+        Ok(())
+    }
+
+    /// Forgets everything but the configuration: back to `Initialising`.
+    pub fn reset(&mut self) {
+        self.core = Core::new();
+        self.log.clear();
+        self.pending.clear();
+        self.last_imu_s = None;
+    }
+
+    /// Time of the newest accepted IMU sample, s.
+    pub fn last_imu_time_s(&self) -> Option<f64> {
+        self.last_imu_s
+    }
+
+    /// Time of the newest GNSS position fused into the filter, s.
+    pub fn last_gnss_fused_time_s(&self) -> Option<f64> {
+        self.core.last_gnss_fused_s
+    }
+
+    fn validate_imu(&self, s: &ImuSample) -> Result<(), NavError> {
+        let c = &self.config;
+        let i = NavInput::Imu;
+        finite(i, "time_s", s.time_s)?;
+        in_range(
+            i,
+            "gyro_z_rad_s",
+            s.gyro_z_rad_s,
+            -c.gyro_range_rad_s,
+            c.gyro_range_rad_s,
+        )?;
+        in_range(
+            i,
+            "accel_fwd_m_s2",
+            s.accel_fwd_m_s2,
+            -c.accel_range_m_s2,
+            c.accel_range_m_s2,
+        )?;
+        in_range(
+            i,
+            "accel_stbd_m_s2",
+            s.accel_stbd_m_s2,
+            -c.accel_range_m_s2,
+            c.accel_range_m_s2,
+        )?;
+        if let Some(last) = self.last_imu_s.filter(|last| s.time_s <= *last) {
+            return Err(NavError::OutOfOrder {
+                input: i,
+                time_s: s.time_s,
+                last_time_s: last,
+            });
+        }
+        Ok(())
+    }
+
+    fn validate_gnss(&self, g: &GnssSample) -> Result<(), NavError> {
+        let c = &self.config;
+        let i = NavInput::Gnss;
+        finite(i, "time_s", g.time_s)?;
+        in_range(
+            i,
+            "north_m",
+            g.north_m,
+            -c.position_range_m,
+            c.position_range_m,
+        )?;
+        in_range(
+            i,
+            "east_m",
+            g.east_m,
+            -c.position_range_m,
+            c.position_range_m,
+        )?;
+        in_range(
+            i,
+            "horizontal_accuracy_m",
+            g.horizontal_accuracy_m,
+            0.0,
+            1.0e4,
+        )?;
+        if let Some([vn, ve]) = g.velocity_ne_m_s {
+            let vr = c.velocity_range_m_s;
+            in_range(i, "velocity_ne_m_s[0]", vn, -vr, vr)?;
+            in_range(i, "velocity_ne_m_s[1]", ve, -vr, vr)?;
+            in_range(i, "speed_accuracy_m_s", g.speed_accuracy_m_s, 0.0, 100.0)?;
+        }
+        if let Some(h) = g.heading_rad {
+            in_range(
+                i,
+                "heading_rad",
+                h,
+                -std::f64::consts::TAU,
+                std::f64::consts::TAU,
+            )?;
+        }
+        Ok(())
+    }
+
+    /// Fuses one IMU sample: strapdown prediction from the previous sample's
+    /// time to this one's, then any queued GNSS sample the IMU has now
+    /// passed. Refuses non-finite or out-of-range values and samples not
+    /// after the previous one, leaving the estimator unchanged.
+    pub fn predict_imu(&mut self, imu: &ImuSample) -> Result<(), NavError> {
+        self.validate_imu(imu)?;
+        self.last_imu_s = Some(imu.time_s);
+        if !self.core.started || imu.time_s > self.core.t_s {
+            self.log.push_back(Logged {
+                before: self.core.clone(),
+                event: Event::Imu(*imu),
+            });
+            self.core.predict_imu(imu, &self.config);
+        } else {
+            // The filter was coasted past this time while the IMU was away.
+            self.core.predict_imu(imu, &self.config);
+        }
+        // Queued GNSS that the IMU has now reached, oldest first.
+        while self.pending.first().is_some_and(|g| g.time_s <= imu.time_s) {
+            let g = self.pending.remove(0);
+            // A queued sample can only be late by less than one IMU step, so
+            // the log always covers it; an error here would mean a bug.
+            let _ = self.insert_gnss(g);
+        }
+        self.trim_log();
+        Ok(())
+    }
+
+    /// Fuses one GNSS sample at its time of validity (module doc, "Time and
+    /// latency"). Refuses non-finite or out-of-range values, duplicates, and
+    /// samples older than the latency log, leaving the estimator unchanged.
+    pub fn update_gnss(&mut self, gnss: &GnssSample) -> Result<GnssOutcome, NavError> {
+        self.validate_gnss(gnss)?;
+        if self.pending.iter().any(|p| p.time_s == gnss.time_s) {
+            return Err(NavError::OutOfOrder {
+                input: NavInput::Gnss,
+                time_s: gnss.time_s,
+                last_time_s: gnss.time_s,
+            });
+        }
+        if !self.core.started || gnss.time_s > self.core.t_s {
+            let imu_alive = self
+                .last_imu_s
+                .is_some_and(|t| gnss.time_s - t <= self.config.limits.imu_timeout_s);
+            if imu_alive {
+                let at = self.pending.partition_point(|p| p.time_s < gnss.time_s);
+                self.pending.insert(at, *gnss);
+                if self.pending.len() > MAX_PENDING_GNSS {
+                    self.pending.remove(0);
+                }
+                return Ok(GnssOutcome::Queued);
+            }
+            // No IMU to wait for: coast to the sample's time, then fuse.
+            self.log.push_back(Logged {
+                before: self.core.clone(),
+                event: Event::Coast {
+                    time_s: gnss.time_s,
+                },
+            });
+            self.core.coast(gnss.time_s, &self.config);
+        }
+        let out = self.insert_gnss(*gnss)?;
+        self.trim_log();
+        Ok(out)
+    }
+
+    /// Places a GNSS sample with time <= the core's time into the log and
+    /// replays everything after it.
+    fn insert_gnss(&mut self, g: GnssSample) -> Result<GnssOutcome, NavError> {
+        if let Some(dup) = self
+            .log
+            .iter()
+            .find(|l| matches!(&l.event, Event::Gnss(o) if o.time_s == g.time_s))
+        {
+            return Err(NavError::OutOfOrder {
+                input: NavInput::Gnss,
+                time_s: g.time_s,
+                last_time_s: dup.event.time_s(),
+            });
+        }
+        if g.time_s >= self.core.t_s {
+            // Exactly now (the newest event's time).
+            self.log.push_back(Logged {
+                before: self.core.clone(),
+                event: Event::Gnss(g),
+            });
+            return Ok(self.core.apply_gnss(&g, &self.config).into());
+        }
+        // First event after the sample's time.
+        let idx = self.log.partition_point(|l| l.event.time_s() <= g.time_s);
+        let covered = idx < self.log.len() && self.log[idx].before.t_s <= g.time_s;
+        if !covered {
+            let oldest_s = self.log.front().map_or(self.core.t_s, |l| l.before.t_s);
+            return Err(NavError::TooLate {
+                input: NavInput::Gnss,
+                time_s: g.time_s,
+                oldest_s,
+            });
+        }
+        let tail: Vec<Logged> = self.log.drain(idx..).collect();
+        let mut core = tail[0].before.clone();
+        let mut events = Vec::with_capacity(tail.len() + 2);
+        // Split the step that contains the sample's time.
+        let first = &tail[0].event;
+        if core.t_s < g.time_s {
+            match first {
+                Event::Imu(s) => events.push(Event::Imu(ImuSample {
+                    time_s: g.time_s,
+                    ..*s
+                })),
+                Event::Coast { .. } => events.push(Event::Coast { time_s: g.time_s }),
+                Event::Gnss(_) => {}
+            }
+        }
+        events.push(Event::Gnss(g));
+        events.extend(tail.into_iter().map(|l| l.event));
+        let mut outcome = None;
+        for event in events {
+            self.log.push_back(Logged {
+                before: core.clone(),
+                event: event.clone(),
+            });
+            match &event {
+                Event::Imu(s) => core.predict_imu(s, &self.config),
+                Event::Coast { time_s } => core.coast(*time_s, &self.config),
+                Event::Gnss(o) => {
+                    let applied = core.apply_gnss(o, &self.config);
+                    if o.time_s == g.time_s {
+                        outcome = Some(applied.into());
+                    }
+                }
+            }
+        }
+        self.core = core;
+        Ok(outcome.unwrap_or(GnssOutcome::Fused {
+            position_gated: false,
+            velocity_gated: false,
+            heading_gated: false,
+        }))
+    }
+
+    /// Drops log entries no GNSS sample within the latency buffer can need.
+    fn trim_log(&mut self) {
+        let horizon = self.core.t_s - self.config.latency_buffer_s;
+        while self.log.len() > 1
+            && (self.log[1].before.t_s <= horizon || self.log.len() > MAX_LOG_EVENTS)
+        {
+            self.log.pop_front();
+        }
+        if self.log.len() == 1 && self.log[0].event.time_s() < horizon {
+            self.log.clear();
+        }
+    }
+
+    /// The state at `t_s`, extrapolated from the filter's time at constant
+    /// velocity and yaw rate (by at most [`NavLimits::imu_timeout_s`] either
+    /// way; past that the IMU is stale anyway and `health` says so). None
+    /// before the first GNSS fix.
+    pub fn estimate(&self, t_s: f64) -> Option<NavEstimate> {
+        let c = &self.core;
+        if !c.initialised || !t_s.is_finite() {
+            return None;
+        }
+        let lim = self.config.limits.imu_timeout_s;
+        let dt = (t_s - c.t_s).clamp(-lim, lim);
+        let x = &c.x;
+        let r = c.r_filt_rad_s;
+        let psi = crate::state::wrap_pi(x[PSI] + r * dt);
+        let vne = Vector2::new(x[VN], x[VE]);
+        let uv = rotation(psi).transpose() * vne;
+        let state = VesselState {
+            north_m: x[N] + vne.x * dt,
+            east_m: x[E] + vne.y * dt,
+            psi_rad: psi,
+            u_m_s: uv.x,
+            v_m_s: uv.y,
+            r_rad_s: r,
+        };
+        // Jacobian of [x, y, psi, u, v, r] with respect to the filter state.
+        let (s, co) = psi.sin_cos();
+        let mut g = SMatrix::<f64, 6, NX>::zeros();
+        g[(0, N)] = 1.0;
+        g[(1, E)] = 1.0;
+        g[(2, PSI)] = 1.0;
+        g[(3, VN)] = co;
+        g[(3, VE)] = s;
+        g[(3, PSI)] = uv.y;
+        g[(4, VN)] = -s;
+        g[(4, VE)] = co;
+        g[(4, PSI)] = -uv.x;
+        g[(5, BG)] = -1.0;
+        let mut cov = g * c.p * g.transpose();
+        // Gyro white noise through the rate low-pass: q / (2 tau), or q / dt unfiltered.
+        let tau = self
+            .config
+            .yaw_rate_lowpass_s
+            .max(0.5 * c.imu_dt_s)
+            .max(1.0e-3);
+        cov[(5, 5)] += self.config.gyro_noise_rad_s_sqrt_hz.powi(2) / (2.0 * tau);
+        let pos = worst_axis_std(c.p[(N, N)], c.p[(N, E)], c.p[(E, E)]);
+        let vel = worst_axis_std(c.p[(VN, VN)], c.p[(VN, VE)], c.p[(VE, VE)]);
+        Some(NavEstimate {
+            time_s: t_s,
+            filter_time_s: c.t_s,
+            state,
+            covariance: cov,
+            position_std_m: pos,
+            heading_std_rad: c.p[(PSI, PSI)].max(0.0).sqrt().min(std::f64::consts::PI),
+            velocity_std_m_s: vel,
+            yaw_rate_std_rad_s: cov[(5, 5)].max(0.0).sqrt(),
+            velocity_ne_m_s: [vne.x, vne.y],
+            gyro_bias_rad_s: x[BG],
+            accel_bias_m_s2: [x[BAX], x[BAY]],
+            heading_aligned: c.heading_aligned,
+        })
+    }
+
+    /// Health at `t_s` against the configured limits.
+    pub fn health(&self, t_s: f64) -> NavHealth {
+        self.health_with(t_s, &self.config.limits)
+    }
+
+    /// Health at `t_s` against the given limits (a caller-side threshold).
+    /// A non-finite `t_s` reports the IMU stale (age `f64::MAX`).
+    /// Order of precedence: Initialising(IMU), Stale(IMU),
+    /// Initialising(GNSS fix, heading), Uncertain, DeadReckoning, Ok.
+    pub fn health_with(&self, t_s: f64, limits: &NavLimits) -> NavHealth {
+        let Some(last_imu) = self.last_imu_s else {
+            return NavHealth::Initialising {
+                waiting_for: InitStage::Imu,
+            };
+        };
+        let imu_age = t_s - last_imu;
+        if !imu_age.is_finite() || imu_age > limits.imu_timeout_s {
+            return NavHealth::Stale {
+                input: NavInput::Imu,
+                age_s: if imu_age.is_finite() {
+                    imu_age
+                } else {
+                    f64::MAX
+                },
+            };
+        }
+        let c = &self.core;
+        if !c.initialised {
+            return NavHealth::Initialising {
+                waiting_for: InitStage::GnssFix,
+            };
+        }
+        if !c.heading_aligned {
+            return NavHealth::Initialising {
+                waiting_for: InitStage::Heading,
+            };
+        }
+        let pos = worst_axis_std(c.p[(N, N)], c.p[(N, E)], c.p[(E, E)]);
+        let hdg = c.p[(PSI, PSI)].max(0.0).sqrt();
+        if pos > limits.max_position_std_m || hdg > limits.max_heading_std_rad {
+            return NavHealth::Uncertain {
+                position_std_m: pos,
+                heading_std_rad: hdg,
+            };
+        }
+        let since = c.last_gnss_fused_s.unwrap_or(c.t_s);
+        if t_s - since > limits.gnss_timeout_s {
+            return NavHealth::DeadReckoning { since_s: since };
+        }
+        NavHealth::Ok
+    }
+}
+
+/// Square root of the largest eigenvalue of [[a, b], [b, d]].
+fn worst_axis_std(a: f64, b: f64, d: f64) -> f64 {
+    let mean = 0.5 * (a + d);
+    let half = 0.5 * (a - d);
+    (mean + (half * half + b * b).sqrt()).max(0.0).sqrt()
+}
