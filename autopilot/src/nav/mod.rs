@@ -601,30 +601,29 @@ impl NavHealth {
     }
 }
 
+/// One line for a STATUSTEXT: at most 50 characters (MAVLink's limit).
 impl fmt::Display for NavHealth {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            NavHealth::Ok => write!(f, "estimator ok"),
-            NavHealth::Initialising { waiting_for } => {
-                let what = match waiting_for {
-                    InitStage::Imu => "IMU",
-                    InitStage::GnssFix => "GNSS fix",
-                    InitStage::Heading => "heading (dual antenna, or move faster)",
-                };
-                write!(f, "estimator initialising: waiting for {what}")
-            }
+            NavHealth::Ok => write!(f, "nav ok"),
+            NavHealth::Initialising { waiting_for } => f.write_str(match waiting_for {
+                InitStage::Imu => "nav init: waiting for IMU",
+                InitStage::GnssFix => "nav init: waiting for GNSS fix",
+                InitStage::Heading => "nav init: no heading: move or use dual antenna",
+            }),
             NavHealth::DeadReckoning { since_s } => {
-                write!(f, "estimator dead reckoning since t = {since_s:.1} s")
+                write!(f, "nav dead reckoning since t={since_s:.1} s")
             }
             NavHealth::Stale { input, age_s } => {
-                write!(f, "estimator: {input} stale for {age_s:.2} s")
+                write!(f, "nav: {input} stale for {:.2} s", age_s.min(9999.0))
             }
             NavHealth::Uncertain {
                 position_std_m,
                 heading_std_rad,
             } => write!(
                 f,
-                "estimator uncertain: position std {position_std_m:.2} m, heading std {:.1} deg",
+                "nav uncertain: pos std {:.2} m, hdg {:.1} deg",
+                position_std_m.min(9999.0),
                 heading_std_rad.to_degrees()
             ),
         }
@@ -926,11 +925,19 @@ impl Estimator {
     /// samples older than the latency log, leaving the estimator unchanged.
     pub fn update_gnss(&mut self, gnss: &GnssSample) -> Result<GnssOutcome, NavError> {
         self.validate_gnss(gnss)?;
-        if self.pending.iter().any(|p| p.time_s == gnss.time_s) {
+        let duplicate = self
+            .pending
+            .iter()
+            .map(|p| p.time_s)
+            .chain(self.log.iter().filter_map(|l| match &l.event {
+                Event::Gnss(o) => Some(o.time_s),
+                _ => None,
+            }));
+        if let Some(dup) = duplicate.into_iter().find(|t| *t == gnss.time_s) {
             return Err(NavError::OutOfOrder {
                 input: NavInput::Gnss,
                 time_s: gnss.time_s,
-                last_time_s: gnss.time_s,
+                last_time_s: dup,
             });
         }
         if !self.core.started || gnss.time_s > self.core.t_s {
@@ -945,34 +952,37 @@ impl Estimator {
                 }
                 return Ok(GnssOutcome::Queued);
             }
-            // No IMU to wait for: coast to the sample's time, then fuse.
-            self.log.push_back(Logged {
-                before: self.core.clone(),
-                event: Event::Coast {
-                    time_s: gnss.time_s,
-                },
-            });
-            self.core.coast(gnss.time_s, &self.config);
+            // No IMU to wait for: fuse what was queued for it, then this
+            // sample, each after coasting to its time.
+            let older = self.pending.partition_point(|p| p.time_s < gnss.time_s);
+            let queued: Vec<GnssSample> = self.pending.drain(..older).collect();
+            for g in queued {
+                self.coast_to(g.time_s);
+                // At the core's time: always placeable.
+                let _ = self.insert_gnss(g);
+            }
+            self.coast_to(gnss.time_s);
         }
         let out = self.insert_gnss(*gnss)?;
         self.trim_log();
         Ok(out)
     }
 
+    /// Logs and applies a constant-velocity step to `t_s` (no IMU data).
+    fn coast_to(&mut self, t_s: f64) {
+        if self.core.started && t_s <= self.core.t_s {
+            return;
+        }
+        self.log.push_back(Logged {
+            before: self.core.clone(),
+            event: Event::Coast { time_s: t_s },
+        });
+        self.core.coast(t_s, &self.config);
+    }
+
     /// Places a GNSS sample with time <= the core's time into the log and
     /// replays everything after it.
     fn insert_gnss(&mut self, g: GnssSample) -> Result<GnssOutcome, NavError> {
-        if let Some(dup) = self
-            .log
-            .iter()
-            .find(|l| matches!(&l.event, Event::Gnss(o) if o.time_s == g.time_s))
-        {
-            return Err(NavError::OutOfOrder {
-                input: NavInput::Gnss,
-                time_s: g.time_s,
-                last_time_s: dup.event.time_s(),
-            });
-        }
         if g.time_s >= self.core.t_s {
             // Exactly now (the newest event's time).
             self.log.push_back(Logged {

@@ -1044,3 +1044,75 @@ fn covariance_is_symmetric_and_matches_the_reported_stds() {
     assert!(e.position_std_m >= c[(0, 0)].sqrt() && e.position_std_m >= c[(1, 1)].sqrt());
     assert!(c.diagonal().iter().all(|d| *d > 0.0));
 }
+
+#[test]
+fn health_text_fits_one_statustext() {
+    let all = [
+        NavHealth::Ok,
+        NavHealth::Initialising {
+            waiting_for: InitStage::Imu,
+        },
+        NavHealth::Initialising {
+            waiting_for: InitStage::GnssFix,
+        },
+        NavHealth::Initialising {
+            waiting_for: InitStage::Heading,
+        },
+        NavHealth::DeadReckoning { since_s: 123456.7 },
+        NavHealth::Stale {
+            input: NavInput::Imu,
+            age_s: f64::MAX,
+        },
+        NavHealth::Uncertain {
+            position_std_m: 1.0e9,
+            heading_std_rad: std::f64::consts::PI,
+        },
+    ];
+    for h in all {
+        let text = h.to_string();
+        assert!(text.len() <= 50, "{text:?} is {} characters", text.len());
+    }
+}
+
+#[test]
+fn gnss_queued_for_an_imu_that_stops_is_still_fused() {
+    let mut nav = Estimator::new(NavConfig::default()).unwrap();
+    let imu = |t: f64| ImuSample {
+        time_s: t,
+        gyro_z_rad_s: 0.0,
+        accel_fwd_m_s2: 0.0,
+        accel_stbd_m_s2: 0.0,
+    };
+    let fix = |t: f64, north_m: f64| GnssSample {
+        time_s: t,
+        north_m,
+        east_m: 0.0,
+        horizontal_accuracy_m: 0.02,
+        velocity_ne_m_s: Some([0.0, 0.0]),
+        speed_accuracy_m_s: 0.02,
+        heading_rad: Some(0.0),
+    };
+    for k in 0..=50 {
+        nav.predict_imu(&imu(k as f64 * 0.02)).unwrap();
+    }
+    nav.update_gnss(&fix(1.0, 0.0)).unwrap();
+    // Ahead of the IMU by less than its timeout: queued; then the IMU stops.
+    assert_eq!(
+        nav.update_gnss(&fix(1.1, 0.0)).unwrap(),
+        GnssOutcome::Queued
+    );
+    // Next fix finds the IMU stale: the queued one is fused first, by coasting.
+    assert!(matches!(
+        nav.update_gnss(&fix(1.3, 0.0)).unwrap(),
+        GnssOutcome::Fused { .. }
+    ));
+    assert_eq!(nav.last_gnss_fused_time_s(), Some(1.3));
+    assert!(matches!(
+        nav.health(1.3),
+        NavHealth::Stale {
+            input: NavInput::Imu,
+            ..
+        }
+    ));
+    assert!(nav.update_gnss(&fix(1.1, 0.0)).is_err(), "fused once only");
+}
