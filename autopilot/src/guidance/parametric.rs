@@ -205,6 +205,19 @@ impl Reference for Lissajous {
     fn period_s(&self) -> Option<f64> {
         self.period_s
     }
+    /// The common period, or ten of the longer axis period when the curve
+    /// never closes (enough for a preview and for the peak scan to come
+    /// within a few percent of the supremum).
+    fn preview_span_s(&self) -> f64 {
+        self.period_s.unwrap_or_else(|| {
+            10.0 * TAU
+                / self
+                    .north
+                    .omega_rad_s
+                    .abs()
+                    .min(self.east.omega_rad_s.abs())
+        })
+    }
 }
 
 #[cfg(test)]
@@ -304,5 +317,13 @@ mod tests {
     #[test]
     fn incommensurate_lissajous_has_no_period() {
         assert_eq!(common_period(10.0, 10.0 * 2f64.sqrt()), None);
+        let l = Lissajous::new(
+            Vector2::zeros(),
+            Vector2::new(1.0, 1.0),
+            Vector2::new(10.0, 10.0 * 2f64.sqrt()),
+            Vector2::zeros(),
+        );
+        assert_eq!(l.period_s(), None);
+        assert!((l.preview_span_s() - 100.0 * 2f64.sqrt()).abs() < 1e-9);
     }
 }

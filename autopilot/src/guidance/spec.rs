@@ -1071,6 +1071,18 @@ mod tests {
     }
 
     #[test]
+    fn bad_home_is_a_geo_error_naming_the_point() {
+        let e = json(SHAPES[6])
+            .build(&limits(), Some(GeoPoint::new(91.0, 0.0, 0.0)))
+            .unwrap_err();
+        assert!(
+            matches!(&e, GuidanceError::Geo { field, .. } if field == "points[0]"),
+            "{e}"
+        );
+        assert!(e.to_string().contains("latitude 91"), "{e}");
+    }
+
+    #[test]
     fn lat_lon_waypoints_convert_around_home() {
         let spec = json(SHAPES[6]);
         let r = spec.build(&limits(), Some(home())).unwrap();

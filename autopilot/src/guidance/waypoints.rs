@@ -442,6 +442,73 @@ mod tests {
         ));
     }
 
+    /// Deterministic pseudo-random numbers in [0, 1) (64-bit LCG).
+    fn lcg(state: &mut u64) -> f64 {
+        *state = state
+            .wrapping_mul(6_364_136_223_846_793_005)
+            .wrapping_add(1_442_695_040_888_963_407);
+        (*state >> 11) as f64 / (1u64 << 53) as f64
+    }
+
+    #[test]
+    fn random_waypoint_sets_stay_within_limits_and_tolerance() {
+        // 40 random missions: 2..12 points in a 60 m box (short legs and
+        // sharp turns included), random speeds and accelerations.
+        let mut seed = 42u64;
+        for case in 0..40 {
+            let n = 2 + (lcg(&mut seed) * 11.0) as usize;
+            let pts: Vec<Vector2<f64>> = (0..n)
+                .map(|_| v(60.0 * lcg(&mut seed), 60.0 * lcg(&mut seed)))
+                .collect();
+            let speeds: Vec<f64> = (0..n).map(|_| 0.3 + 2.0 * lcg(&mut seed)).collect();
+            let accel = 0.2 + lcg(&mut seed);
+            let tol = 0.3 + 2.0 * lcg(&mut seed);
+            let r = build_waypoint_path(&pts, &speeds, accel, tol).unwrap();
+            let v_max = speeds.iter().copied().fold(0.0, f64::max);
+            let t_end = r.duration_s().unwrap();
+            let steps = (t_end * 100.0) as usize + 10;
+            let mut prev = r.sample(0.0);
+            for k in 1..=steps {
+                let s = r.sample(t_end * k as f64 / steps as f64);
+                assert!(
+                    s.vel_m_s.norm() <= v_max * (1.0 + 1e-9),
+                    "case {case}: speed {}",
+                    s.vel_m_s.norm()
+                );
+                assert!(
+                    s.acc_m_s2.norm() <= accel * (1.0 + 1e-9),
+                    "case {case}: accel {}",
+                    s.acc_m_s2.norm()
+                );
+                let dt = t_end / steps as f64;
+                // Continuity: no jump larger than the limits allow in one step.
+                assert!(
+                    (s.pos_m - prev.pos_m).norm() <= v_max * dt * (1.0 + 1e-9) + 1e-12,
+                    "case {case}: position jump"
+                );
+                assert!(
+                    (s.vel_m_s - prev.vel_m_s).norm() <= accel * dt * (1.0 + 1e-9) + 1e-12,
+                    "case {case}: velocity jump"
+                );
+                prev = s;
+            }
+            let times = r.waypoint_times_s();
+            assert!(
+                times.windows(2).all(|w| w[1] >= w[0]),
+                "case {case}: {times:?}"
+            );
+            for (i, (p, t)) in pts.iter().zip(times).enumerate() {
+                let d = (r.sample(*t).pos_m - p).norm();
+                assert!(d <= tol + 1e-9, "case {case}, waypoint {i}: {d} m > {tol}");
+            }
+            assert_eq!(r.sample(t_end).vel_m_s, Vector2::zeros());
+            assert!(
+                (r.sample(t_end).pos_m - pts[n - 1]).norm() < 1e-6,
+                "case {case}: end"
+            );
+        }
+    }
+
     #[test]
     fn peak_scan_agrees_with_construction() {
         let pts = harbour();
