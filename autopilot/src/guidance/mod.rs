@@ -279,7 +279,7 @@ pub enum GuidanceError {
         max: usize,
     },
     /// Sample times do not increase.
-    #[error("samples[{index}].t = {t_s} is not after samples[{prev}].t = {prev_t_s}", prev = index - 1)]
+    #[error("samples[{index}].t = {t_s} is not after samples[{prev}].t = {prev_t_s}", prev = index.saturating_sub(1))]
     TimeNotIncreasing {
         /// Index of the offending sample (>= 1).
         index: usize,
