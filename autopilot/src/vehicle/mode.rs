@@ -1,0 +1,102 @@
+//! Flight modes with ArduPilot Rover's `custom_mode` numbers, so MAVProxy and
+//! QGroundControl name them.
+
+use serde::{Deserialize, Serialize};
+
+/// A vehicle mode. The discriminants are ArduPilot Rover's `custom_mode`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "SCREAMING_SNAKE_CASE")]
+pub enum Mode {
+    /// No autonomous control. There is no RC link on this boat, so MANUAL
+    /// means motors neutral (the board's own neutral); the start-up mode.
+    #[default]
+    Manual = 0,
+    /// Motors neutral and the boat drifts, as ArduPilot Rover's HOLD (boats
+    /// cannot brake). Failsafes that must stop the motors go here.
+    Hold = 4,
+    /// Station keeping: hold the position where LOITER was entered.
+    Loiter = 5,
+    /// Fly the uploaded mission from the current item.
+    Auto = 10,
+    /// Go home along a smooth path, then station-keep at home.
+    Rtl = 11,
+    /// Go to the point given by DO_REPOSITION / SET_POSITION_TARGET_GLOBAL_INT,
+    /// then station-keep there; with no target yet, station-keep where entered.
+    Guided = 15,
+}
+
+impl Mode {
+    /// Every mode, in custom_mode order (for AVAILABLE_MODES).
+    pub const ALL: [Mode; 6] = [
+        Mode::Manual,
+        Mode::Hold,
+        Mode::Loiter,
+        Mode::Auto,
+        Mode::Rtl,
+        Mode::Guided,
+    ];
+
+    /// ArduPilot Rover custom_mode number.
+    pub fn custom_mode(self) -> u32 {
+        self as u32
+    }
+
+    /// The mode for an ArduPilot Rover custom_mode number, `None` for modes
+    /// this boat does not have (ACRO 1, STEERING 3, SMART_RTL 12, ...).
+    pub fn from_custom_mode(n: u32) -> Option<Mode> {
+        Mode::ALL.into_iter().find(|m| m.custom_mode() == n)
+    }
+
+    /// Upper-case name as MAVProxy prints it.
+    pub fn name(self) -> &'static str {
+        match self {
+            Mode::Manual => "MANUAL",
+            Mode::Hold => "HOLD",
+            Mode::Loiter => "LOITER",
+            Mode::Auto => "AUTO",
+            Mode::Rtl => "RTL",
+            Mode::Guided => "GUIDED",
+        }
+    }
+
+    /// The mode named `name` (case-insensitive), for the REST API.
+    pub fn from_name(name: &str) -> Option<Mode> {
+        Mode::ALL
+            .into_iter()
+            .find(|m| m.name().eq_ignore_ascii_case(name))
+    }
+
+    /// True when the mode steers the boat (needs a position estimate).
+    pub fn is_autonomous(self) -> bool {
+        !matches!(self, Mode::Manual | Mode::Hold)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn custom_mode_numbers_are_ardupilot_rovers() {
+        assert_eq!(Mode::Manual.custom_mode(), 0);
+        assert_eq!(Mode::Hold.custom_mode(), 4);
+        assert_eq!(Mode::Loiter.custom_mode(), 5);
+        assert_eq!(Mode::Auto.custom_mode(), 10);
+        assert_eq!(Mode::Rtl.custom_mode(), 11);
+        assert_eq!(Mode::Guided.custom_mode(), 15);
+    }
+
+    #[test]
+    fn unknown_custom_mode_is_none() {
+        assert_eq!(Mode::from_custom_mode(1), None);
+        assert_eq!(Mode::from_custom_mode(12), None);
+        assert_eq!(Mode::from_custom_mode(15), Some(Mode::Guided));
+    }
+
+    #[test]
+    fn names_round_trip() {
+        for m in Mode::ALL {
+            assert_eq!(Mode::from_name(&m.name().to_lowercase()), Some(m));
+        }
+    }
+}

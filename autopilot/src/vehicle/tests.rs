@@ -1,0 +1,522 @@
+//! Vehicle state machine scenarios: arming checks, failsafes, modes, missions.
+
+use super::*;
+
+const ORIGIN: GeoPoint = GeoPoint {
+    lat_deg: 47.0,
+    lon_deg: 8.0,
+    alt_m: 0.0,
+};
+
+fn geo(north_m: f64, east_m: f64) -> GeoPoint {
+    deps::from_ne(&ORIGIN, Vector2::new(north_m, east_m)).unwrap()
+}
+
+fn healthy_at(north_m: f64, east_m: f64) -> Observation {
+    Observation {
+        estimate: Some(VesselState {
+            north_m,
+            east_m,
+            ..Default::default()
+        }),
+        health: NavHealth {
+            healthy: true,
+            position_std_m: Some(0.05),
+            imu_ok: true,
+            gnss_ok: true,
+        },
+        board_alive: true,
+        ..Default::default()
+    }
+}
+
+fn vehicle() -> Vehicle {
+    let mut v = Vehicle::new(ORIGIN, Params::default(), VesselParams::default());
+    v.observe(0.0, &healthy_at(0.0, 0.0));
+    v
+}
+
+fn wp_ne(north_m: f64, east_m: f64) -> MissionItem {
+    let g = geo(north_m, east_m);
+    MissionItem::waypoint(g.lat_deg, g.lon_deg)
+}
+
+fn texts(v: &Vehicle) -> Vec<String> {
+    v.events_since(0)
+        .0
+        .into_iter()
+        .filter_map(|e| match e.kind {
+            EventKind::StatusText { text, .. } => Some(text),
+            _ => None,
+        })
+        .collect()
+}
+
+fn reached(v: &Vehicle) -> Vec<u16> {
+    v.events_since(0)
+        .0
+        .into_iter()
+        .filter_map(|e| match e.kind {
+            EventKind::MissionItemReached { seq } => Some(seq),
+            _ => None,
+        })
+        .collect()
+}
+
+/// Moves the simulated boat exactly onto the reference each tick (a perfect
+/// tracker), so mission logic is tested without the control maths.
+fn fly(v: &mut Vehicle, t0: f64, t1: f64, dt: f64) -> f64 {
+    let mut t = t0;
+    let mut pos = v.current_pos().unwrap_or_default();
+    while t < t1 {
+        t += dt;
+        if let Some(r) = v.reference_at(t) {
+            pos = r.pos_m;
+        }
+        v.observe(t, &healthy_at(pos.x, pos.y));
+    }
+    t
+}
+
+#[test]
+fn arm_refused_without_board_with_reason() {
+    let mut v = vehicle();
+    let mut o = healthy_at(0.0, 0.0);
+    o.board_alive = false;
+    v.observe(1.0, &o);
+    let e = v.arm(1.0, false).unwrap_err();
+    assert_eq!(e, VehicleError::PreArm("board not responding".into()));
+    assert!(!v.armed());
+    assert!(
+        texts(&v)
+            .iter()
+            .any(|t| t == "PreArm: board not responding")
+    );
+}
+
+#[test]
+fn arm_refused_when_estimator_unhealthy() {
+    let mut v = vehicle();
+    let mut o = healthy_at(0.0, 0.0);
+    o.health.healthy = false;
+    v.observe(1.0, &o);
+    assert!(matches!(v.arm(1.0, false), Err(VehicleError::PreArm(r)) if r.contains("estimator")));
+}
+
+#[test]
+fn arm_refused_in_auto_without_mission() {
+    let mut v = vehicle();
+    // Force the mode without the mission check to test the arming check.
+    v.mode = Mode::Auto;
+    assert!(matches!(v.arm(1.0, false), Err(VehicleError::PreArm(r)) if r.contains("mission")));
+}
+
+#[test]
+fn force_arm_skips_checks() {
+    let mut v = vehicle();
+    let mut o = healthy_at(0.0, 0.0);
+    o.health.healthy = false;
+    v.observe(1.0, &o);
+    assert!(v.arm(1.0, true).is_ok());
+    assert!(v.armed());
+}
+
+#[test]
+fn disarm_gives_neutral_reference() {
+    let mut v = vehicle();
+    v.set_mode(0.0, Mode::Loiter).unwrap();
+    v.arm(0.0, false).unwrap();
+    v.observe(0.1, &healthy_at(0.0, 0.0));
+    assert!(v.reference_at(0.1).is_some());
+    v.disarm(0.2, false).unwrap();
+    assert_eq!(v.reference_at(0.2), None);
+}
+
+#[test]
+fn manual_and_hold_are_neutral_even_armed() {
+    let mut v = vehicle();
+    v.arm(0.0, false).unwrap();
+    v.observe(0.1, &healthy_at(0.0, 0.0));
+    assert_eq!(v.reference_at(0.1), None);
+    v.set_mode(0.1, Mode::Hold).unwrap();
+    v.observe(0.2, &healthy_at(0.0, 0.0));
+    assert_eq!(v.reference_at(0.2), None);
+}
+
+#[test]
+fn loiter_holds_entry_point_at_rest() {
+    let mut v = vehicle();
+    v.observe(0.0, &healthy_at(3.0, -4.0));
+    v.arm(0.0, false).unwrap();
+    v.set_mode(0.0, Mode::Loiter).unwrap();
+    v.observe(0.02, &healthy_at(3.0, -4.0));
+    let r = v.reference_at(10.0).unwrap();
+    assert!((r.pos_m - Vector2::new(3.0, -4.0)).norm() < 1e-9);
+    assert_eq!(r.vel_m_s, Vector2::zeros());
+}
+
+#[test]
+fn auto_refused_without_mission() {
+    let mut v = vehicle();
+    assert!(matches!(
+        v.set_mode(0.0, Mode::Auto),
+        Err(VehicleError::Denied(_))
+    ));
+    assert_eq!(v.mode(), Mode::Manual);
+}
+
+#[test]
+fn autonomous_mode_refused_without_estimate() {
+    let mut v = vehicle();
+    let mut o = healthy_at(0.0, 0.0);
+    o.estimate = None;
+    v.observe(1.0, &o);
+    assert!(matches!(
+        v.set_mode(1.0, Mode::Loiter),
+        Err(VehicleError::NotNow(_))
+    ));
+    assert!(v.set_mode(1.0, Mode::Hold).is_ok());
+}
+
+#[test]
+fn mission_flown_reaches_every_waypoint_in_order() {
+    let mut v = vehicle();
+    let items = vec![
+        wp_ne(10.0, 0.0),
+        wp_ne(10.0, 10.0),
+        wp_ne(0.0, 10.0),
+        wp_ne(0.0, 0.0),
+    ];
+    v.replace_mission(0.0, MissionType::Mission, items).unwrap();
+    assert_eq!(v.mission_progress().state, MissionState::NotStarted);
+    v.arm(0.0, false).unwrap();
+    v.set_mode(0.0, Mode::Auto).unwrap();
+    // 40 m at WP_SPEED 1 m/s with stops: well under 200 s.
+    fly(&mut v, 0.0, 200.0, 0.1);
+    assert_eq!(reached(&v), vec![0, 1, 2, 3]);
+    let p = v.mission_progress();
+    assert_eq!(p.state, MissionState::Complete);
+    assert_eq!(p.current_seq, 3);
+    // Mission done: station keeping at the last waypoint.
+    let r = v.reference_at(300.0).unwrap();
+    assert!(
+        r.pos_m.norm() < 0.05,
+        "holds last waypoint, at {:?}",
+        r.pos_m
+    );
+}
+
+#[test]
+fn reference_speed_within_wp_speed() {
+    let mut v = vehicle();
+    v.replace_mission(0.0, MissionType::Mission, vec![wp_ne(30.0, 0.0)])
+        .unwrap();
+    v.arm(0.0, false).unwrap();
+    v.set_mode(0.0, Mode::Auto).unwrap();
+    v.observe(0.0, &healthy_at(0.0, 0.0));
+    let wp_speed = f64::from(v.param_get("WP_SPEED").unwrap());
+    for i in 0..400 {
+        let r = v.reference_at(i as f64 * 0.1).unwrap();
+        assert!(
+            r.vel_m_s.norm() <= wp_speed + 1e-9,
+            "speed {} at {}",
+            r.vel_m_s.norm(),
+            i
+        );
+    }
+}
+
+#[test]
+fn loiter_time_item_waits_then_continues() {
+    let mut v = vehicle();
+    let mut loiter = wp_ne(5.0, 0.0);
+    loiter.command = mission::cmd::NAV_LOITER_TIME;
+    loiter.params[0] = 20.0;
+    v.replace_mission(0.0, MissionType::Mission, vec![loiter, wp_ne(5.0, 5.0)])
+        .unwrap();
+    v.arm(0.0, false).unwrap();
+    v.set_mode(0.0, Mode::Auto).unwrap();
+    let t = fly(&mut v, 0.0, 15.0, 0.1);
+    assert_eq!(
+        reached(&v),
+        vec![0],
+        "loiter point reached, still loitering"
+    );
+    assert_eq!(v.mission_progress().current_seq, 0);
+    fly(&mut v, t, 60.0, 0.1);
+    assert_eq!(reached(&v), vec![0, 1]);
+}
+
+#[test]
+fn change_speed_item_applies_to_following_legs() {
+    let mut v = vehicle();
+    let mut speed = MissionItem {
+        command: mission::cmd::DO_CHANGE_SPEED,
+        frame: 2,
+        ..Default::default()
+    };
+    speed.params[1] = 2.0;
+    v.replace_mission(0.0, MissionType::Mission, vec![speed, wp_ne(40.0, 0.0)])
+        .unwrap();
+    v.arm(0.0, false).unwrap();
+    v.set_mode(0.0, Mode::Auto).unwrap();
+    v.observe(0.0, &healthy_at(0.0, 0.0));
+    let vmax = (0..400)
+        .map(|i| v.reference_at(i as f64 * 0.1).unwrap().vel_m_s.norm())
+        .fold(0.0, f64::max);
+    assert!((vmax - 2.0).abs() < 1e-6, "cruise at 2 m/s, got {vmax}");
+}
+
+#[test]
+fn rtl_goes_home_and_holds() {
+    let mut v = vehicle();
+    v.observe(0.0, &healthy_at(20.0, 0.0));
+    v.arm(0.0, false).unwrap();
+    v.set_mode(0.0, Mode::Rtl).unwrap();
+    fly(&mut v, 0.0, 100.0, 0.1);
+    let r = v.reference_at(100.0).unwrap();
+    assert!(r.pos_m.norm() < 1e-6, "at home: {:?}", r.pos_m);
+}
+
+#[test]
+fn guided_goes_to_target() {
+    let mut v = vehicle();
+    v.arm(0.0, false).unwrap();
+    let target = geo(0.0, 15.0);
+    v.guided_goto(0.0, target, true).unwrap();
+    assert_eq!(v.mode(), Mode::Guided);
+    fly(&mut v, 0.0, 60.0, 0.1);
+    let r = v.reference_at(60.0).unwrap();
+    assert!((r.pos_m - Vector2::new(0.0, 15.0)).norm() < 1e-3);
+}
+
+#[test]
+fn guided_goto_refused_outside_guided_without_switch() {
+    let mut v = vehicle();
+    let target = geo(0.0, 15.0);
+    assert!(matches!(
+        v.guided_goto(0.0, target, false),
+        Err(VehicleError::NotNow(_))
+    ));
+}
+
+#[test]
+fn gcs_failsafe_triggers_fs_action_after_timeout() {
+    let mut v = vehicle();
+    v.param_set(0.0, "FS_ACTION", 1.0).unwrap(); // RTL
+    v.gcs_heartbeat(0.0);
+    v.arm(0.0, false).unwrap();
+    v.set_mode(0.0, Mode::Loiter).unwrap();
+    let timeout = f64::from(v.param_get("FS_TIMEOUT").unwrap());
+    v.observe(timeout - 0.1, &healthy_at(0.0, 0.0));
+    assert!(!v.failsafes().gcs);
+    v.observe(timeout + 0.1, &healthy_at(0.0, 0.0));
+    assert!(v.failsafes().gcs);
+    assert_eq!(v.mode(), Mode::Rtl);
+    assert_eq!(v.status().system_state, SystemState::Critical);
+    assert!(texts(&v).iter().any(|t| t.contains("GCS")));
+    // Heartbeats back: flag clears, mode stays (as ArduPilot).
+    v.gcs_heartbeat(timeout + 0.2);
+    v.observe(timeout + 0.3, &healthy_at(0.0, 0.0));
+    assert!(!v.failsafes().gcs);
+    assert_eq!(v.mode(), Mode::Rtl);
+}
+
+#[test]
+fn gcs_failsafe_enable_2_continues_auto() {
+    let mut v = vehicle();
+    v.param_set(0.0, "FS_GCS_ENABLE", 2.0).unwrap();
+    v.replace_mission(0.0, MissionType::Mission, vec![wp_ne(100.0, 0.0)])
+        .unwrap();
+    v.gcs_heartbeat(0.0);
+    v.arm(0.0, false).unwrap();
+    v.set_mode(0.0, Mode::Auto).unwrap();
+    v.observe(60.0, &healthy_at(0.0, 0.0));
+    assert!(v.failsafes().gcs);
+    assert_eq!(v.mode(), Mode::Auto);
+}
+
+#[test]
+fn gcs_failsafe_not_before_first_heartbeat() {
+    let mut v = vehicle();
+    v.arm(0.0, false).unwrap();
+    v.observe(1000.0, &healthy_at(0.0, 0.0));
+    assert!(!v.failsafes().gcs);
+}
+
+#[test]
+fn board_lost_makes_motors_neutral_at_once() {
+    let mut v = vehicle();
+    v.arm(0.0, false).unwrap();
+    v.set_mode(0.0, Mode::Loiter).unwrap();
+    v.observe(0.1, &healthy_at(0.0, 0.0));
+    assert!(v.reference_at(0.1).is_some());
+    let mut o = healthy_at(0.0, 0.0);
+    o.board_alive = false;
+    v.observe(0.2, &o);
+    assert!(v.failsafes().board);
+    assert_eq!(v.reference_at(0.2), None);
+    assert_eq!(v.mode(), Mode::Hold);
+    assert!(!v.status().sensors.motors);
+}
+
+#[test]
+fn sensors_lost_makes_motors_neutral() {
+    let mut v = vehicle();
+    v.arm(0.0, false).unwrap();
+    v.set_mode(0.0, Mode::Loiter).unwrap();
+    let mut o = healthy_at(0.0, 0.0);
+    o.health.imu_ok = false;
+    v.observe(0.2, &o);
+    assert!(v.failsafes().sensors);
+    assert_eq!(v.reference_at(0.2), None);
+}
+
+#[test]
+fn ekf_failsafe_above_threshold() {
+    let mut v = vehicle();
+    v.arm(0.0, false).unwrap();
+    v.set_mode(0.0, Mode::Loiter).unwrap();
+    let thresh = f64::from(v.param_get("FS_EKF_THRESH").unwrap());
+    let mut o = healthy_at(0.0, 0.0);
+    o.health.position_std_m = Some(thresh * 0.9);
+    v.observe(1.0, &o);
+    assert!(!v.failsafes().ekf);
+    o.health.position_std_m = Some(thresh * 1.1);
+    v.observe(2.0, &o);
+    assert!(v.failsafes().ekf);
+    assert_eq!(v.mode(), Mode::Hold);
+    assert!(!v.status().sensors.estimator);
+}
+
+fn square_fence(v: &mut Vehicle, half_m: f64) {
+    let corners = [
+        (-half_m, -half_m),
+        (-half_m, half_m),
+        (half_m, half_m),
+        (half_m, -half_m),
+    ];
+    let items = corners
+        .iter()
+        .map(|&(n, e)| MissionItem {
+            command: mission::cmd::NAV_FENCE_POLYGON_VERTEX_INCLUSION,
+            params: [4.0, 0.0, 0.0, 0.0],
+            ..wp_ne(n, e)
+        })
+        .collect();
+    v.replace_mission(0.0, MissionType::Fence, items).unwrap();
+}
+
+#[test]
+fn fence_breach_triggers_fence_action() {
+    let mut v = vehicle();
+    square_fence(&mut v, 20.0);
+    v.param_set(0.0, "FENCE_ENABLE", 1.0).unwrap();
+    v.param_set(0.0, "FENCE_ACTION", 2.0).unwrap(); // HOLD
+    v.arm(0.0, false).unwrap();
+    v.set_mode(0.0, Mode::Loiter).unwrap();
+    v.observe(1.0, &healthy_at(10.0, 0.0));
+    assert!(!v.failsafes().fence);
+    v.observe(2.0, &healthy_at(19.5, 0.0)); // within FENCE_MARGIN 2 m
+    assert!(v.failsafes().fence);
+    assert_eq!(v.mode(), Mode::Hold);
+    assert!(!v.status().sensors.fence_ok);
+}
+
+#[test]
+fn fence_disabled_no_breach() {
+    let mut v = vehicle();
+    square_fence(&mut v, 20.0);
+    v.param_set(0.0, "FENCE_ENABLE", 0.0).unwrap();
+    v.arm(0.0, false).unwrap();
+    v.observe(2.0, &healthy_at(50.0, 0.0));
+    assert!(!v.failsafes().fence);
+}
+
+#[test]
+fn arm_refused_outside_enabled_fence() {
+    let mut v = vehicle();
+    square_fence(&mut v, 20.0);
+    v.param_set(0.0, "FENCE_ENABLE", 1.0).unwrap();
+    v.observe(1.0, &healthy_at(50.0, 0.0));
+    assert!(matches!(v.arm(1.0, false), Err(VehicleError::PreArm(r)) if r.contains("geofence")));
+}
+
+#[test]
+fn collision_failsafe_holds() {
+    let mut v = vehicle();
+    v.arm(0.0, false).unwrap();
+    v.set_mode(0.0, Mode::Loiter).unwrap();
+    let mut o = healthy_at(0.0, 0.0);
+    o.collision = true;
+    v.observe(1.0, &o);
+    assert!(v.failsafes().collision);
+    assert_eq!(v.mode(), Mode::Hold);
+    assert_eq!(v.reference_at(1.0), None);
+}
+
+#[test]
+fn rejected_upload_keeps_old_mission() {
+    let mut v = vehicle();
+    v.replace_mission(0.0, MissionType::Mission, vec![wp_ne(1.0, 1.0)])
+        .unwrap();
+    let bad = MissionItem {
+        command: 84, // VTOL takeoff
+        ..wp_ne(2.0, 2.0)
+    };
+    assert!(
+        v.replace_mission(1.0, MissionType::Mission, vec![wp_ne(3.0, 3.0), bad])
+            .is_err()
+    );
+    assert_eq!(v.mission(MissionType::Mission), &[wp_ne(1.0, 1.0)]);
+}
+
+#[test]
+fn set_current_out_of_range_refused() {
+    let mut v = vehicle();
+    v.replace_mission(0.0, MissionType::Mission, vec![wp_ne(1.0, 1.0)])
+        .unwrap();
+    assert!(v.set_current(0.0, 1).is_err());
+    assert!(v.set_current(0.0, 0).is_ok());
+}
+
+#[test]
+fn param_refusal_keeps_old_value_and_announces() {
+    let mut v = vehicle();
+    let old = v.param_get("WP_SPEED").unwrap();
+    let e = v.param_set(0.0, "WP_SPEED", -5.0).unwrap_err();
+    assert_eq!(e.old_value, Some(old));
+    assert_eq!(v.param_get("WP_SPEED"), Some(old));
+    assert!(
+        texts(&v)
+            .iter()
+            .any(|t| t.starts_with("Param refused") && t.contains("WP_SPEED"))
+    );
+}
+
+#[test]
+fn state_serialises_and_restores_plan() {
+    let mut v = vehicle();
+    v.replace_mission(0.0, MissionType::Mission, vec![wp_ne(30.0, 0.0)])
+        .unwrap();
+    v.arm(0.0, false).unwrap();
+    v.set_mode(0.0, Mode::Auto).unwrap();
+    v.observe(0.0, &healthy_at(0.0, 0.0));
+    let before = v.reference_at(5.0).unwrap();
+    let json = serde_json::to_string(&v).unwrap();
+    let mut w: Vehicle = serde_json::from_str(&json).unwrap();
+    w.observe(5.0, &healthy_at(before.pos_m.x, before.pos_m.y));
+    let after = w.reference_at(5.0).unwrap();
+    assert!((after.pos_m - before.pos_m).norm() < 1e-9);
+}
+
+#[test]
+fn handle_is_shared() {
+    let h = VehicleHandle::new(vehicle());
+    let h2 = h.clone();
+    std::thread::spawn(move || h2.with(|v| v.set_mode(0.0, Mode::Hold)))
+        .join()
+        .unwrap()
+        .unwrap();
+    assert_eq!(h.lock().mode(), Mode::Hold);
+}
