@@ -1,0 +1,165 @@
+//! Two stern thrusters: per-side saturation and first-order lag (Fossen
+//! 2021, ch. 9.1, thrust lag T_n as in PythonVehicleSimulator `otter.py`).
+
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+
+use crate::error::{PhysicsError, check_positive, check_range};
+
+/// Truth thruster parameters (deliberately separate from the controller's).
+///
+/// Defaults are the default boat's (Otter-derived): spacing 0.79 m, +119.7 N
+/// forward / -66.7 N reverse per side, time constant 0.1 s.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ThrusterParams {
+    /// Ideal thrusters: no limits and no lag (the paper's sec. 5.1
+    /// simulation). When true the limits and time constant are ignored.
+    pub ideal: bool,
+    /// Distance between the two thrusters (moment arm B of paper eq. 9), m. Range (0, 20].
+    pub spacing_m: f64,
+    /// Largest forward thrust of one thruster, N. Range (0, 100000].
+    pub forward_max_n: f64,
+    /// Largest reverse thrust of one thruster (magnitude), N. Range [0, 100000].
+    pub reverse_max_n: f64,
+    /// First-order lag time constant, s; 0 means instantaneous. Range [0, 5].
+    pub time_constant_s: f64,
+}
+
+impl Default for ThrusterParams {
+    fn default() -> Self {
+        Self {
+            ideal: false,
+            spacing_m: 0.79,
+            forward_max_n: 119.7,
+            reverse_max_n: 66.7,
+            time_constant_s: 0.1,
+        }
+    }
+}
+
+impl ThrusterParams {
+    /// Ideal thrusters with the default spacing (paper scenario).
+    pub fn ideal() -> Self {
+        Self {
+            ideal: true,
+            ..Self::default()
+        }
+    }
+
+    /// Checks every field against its documented range; the error names the field.
+    pub fn validate(&self) -> Result<(), PhysicsError> {
+        check_positive("spacing_m", self.spacing_m, 20.0)?;
+        check_positive("forward_max_n", self.forward_max_n, 1e5)?;
+        check_range("reverse_max_n", self.reverse_max_n, 0.0, 1e5)?;
+        check_range("time_constant_s", self.time_constant_s, 0.0, 5.0)?;
+        Ok(())
+    }
+
+    /// Saturates one side's command to [-reverse_max, forward_max] (identity when ideal).
+    pub fn saturate_n(&self, command_n: f64) -> f64 {
+        if self.ideal {
+            command_n
+        } else {
+            command_n.clamp(-self.reverse_max_n, self.forward_max_n)
+        }
+    }
+
+    /// Generalised force tau_c = [F1 + F2, 0, B (F1 - F2) / 2] (paper eq. 9);
+    /// F1 = left (port), F2 = right (starboard).
+    pub fn tau(&self, left_n: f64, right_n: f64) -> Vector3<f64> {
+        Vector3::new(
+            left_n + right_n,
+            0.0,
+            self.spacing_m * (left_n - right_n) / 2.0,
+        )
+    }
+}
+
+/// Thrust state of both sides: what the propellers actually deliver.
+#[derive(Clone, Debug, PartialEq)]
+pub(crate) struct Thrusters {
+    params: ThrusterParams,
+    /// Applied thrust [left, right], N.
+    applied_n: [f64; 2],
+}
+
+impl Thrusters {
+    pub(crate) fn new(params: ThrusterParams) -> Self {
+        Self {
+            params,
+            applied_n: [0.0; 2],
+        }
+    }
+
+    pub(crate) fn params(&self) -> &ThrusterParams {
+        &self.params
+    }
+
+    /// Applied thrust [left, right], N.
+    pub(crate) fn applied_n(&self) -> [f64; 2] {
+        self.applied_n
+    }
+
+    /// Thrust after `elapsed_s` of holding `command_n` from the current state,
+    /// without changing the state: exact solution of T F_dot = sat(F_cmd) - F.
+    pub(crate) fn preview_n(&self, command_n: [f64; 2], elapsed_s: f64) -> [f64; 2] {
+        let p = &self.params;
+        let target = [p.saturate_n(command_n[0]), p.saturate_n(command_n[1])];
+        if p.ideal || p.time_constant_s == 0.0 {
+            return target;
+        }
+        let keep = (-elapsed_s / p.time_constant_s).exp();
+        [
+            target[0] + (self.applied_n[0] - target[0]) * keep,
+            target[1] + (self.applied_n[1] - target[1]) * keep,
+        ]
+    }
+
+    /// Advances the lag by `dt_s` holding `command_n`.
+    pub(crate) fn advance(&mut self, command_n: [f64; 2], dt_s: f64) {
+        self.applied_n = self.preview_n(command_n, dt_s);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ideal_thrusters_pass_any_command_instantly() {
+        let mut t = Thrusters::new(ThrusterParams::ideal());
+        t.advance([1e4, -5e3], 1e-3);
+        assert_eq!(t.applied_n(), [1e4, -5e3]);
+    }
+
+    #[test]
+    fn lag_reaches_63_percent_at_one_time_constant() {
+        let mut t = Thrusters::new(ThrusterParams::default());
+        for _ in 0..20 {
+            t.advance([100.0, 50.0], 0.005);
+        }
+        let expected = 1.0 - (-1.0f64).exp();
+        assert!((t.applied_n()[0] / 100.0 - expected).abs() < 1e-12);
+        assert!((t.applied_n()[1] / 50.0 - expected).abs() < 1e-12);
+    }
+
+    #[test]
+    fn limits_are_asymmetric() {
+        let p = ThrusterParams::default();
+        assert_eq!(p.saturate_n(500.0), 119.7);
+        assert_eq!(p.saturate_n(-500.0), -66.7);
+        assert_eq!(p.saturate_n(10.0), 10.0);
+    }
+
+    #[test]
+    fn negative_reverse_limit_is_rejected_by_name() {
+        let p = ThrusterParams {
+            reverse_max_n: -1.0,
+            ..Default::default()
+        };
+        assert!(
+            matches!(p.validate(), Err(PhysicsError::InvalidField { field, .. }) if field == "reverse_max_n")
+        );
+    }
+}

@@ -1,0 +1,281 @@
+//! The rapier plant against an independent RK4 integration of the same ODE
+//! (no rapier), with contacts absent.
+//!
+//! Oracle: state [n, e, psi, u, v, r, F1, F2], Fossen 2021 eq. 10.138 in
+//! relative velocity, written out here from the parameter values alone,
+//! classical RK4 at 1 ms (local error O(h^5): ~1e-12 relative, exact for our
+//! purpose), thrust commands held for each 20 ms control period.
+//!
+//! Plant: the hydrodynamics are evaluated at the explicit-midpoint state
+//! (RK2) every h = 5 ms; with no contact the pose update is the trapezoidal
+//! rule, exact for the step's constant acceleration. The scheme is second
+//! order: global error C h^2. The default hull is directionally unstable in
+//! open loop above u = sqrt(d22 d33 / (m11 (m22 - m11))) = 1.12 m/s (Munk
+//! moment (m22 - m11) u v; growth rate ~0.9 /s at 2.1 m/s), so any
+//! integration difference is amplified while the input drives it fast and
+//! straight; the rich input below does so on purpose.
+//! Expected size: (h / T_surge)^2 = (5 ms / 0.84 s)^2 = 3.5e-5 relative on
+//! ~2 m/s and ~1.8 rad/s, i.e. ~1e-4 m/s and rad/s before amplification.
+//! Measured: 0.58 mm, 0.09 mrad, 0.05 mm/s, 0.03 mrad/s (still water).
+//! Bounds (about 3-5x that): position 2 mm, heading 0.5 mrad, velocity
+//! 0.2 mm/s, yaw rate 0.2 mrad/s; thrust lag 1e-6 N (both exact).
+//! `validation_error_is_second_order` checks the order itself: halving h
+//! must divide the error by 4 (3..5).
+
+use physics::{
+    BodyState, CurrentConfig, EnvironmentConfig, HullParams, Plant, ThrusterParams, WindConfig,
+    WorldConfig,
+};
+
+const CONTROL_DT_S: f64 = 0.02;
+const DURATION_S: f64 = 60.0;
+
+/// A rich command: steps, asymmetric turns, a reverse leg, and sinusoids of
+/// 0.05, 0.3 and 1.1 Hz; it exceeds the thrust limits at times.
+fn command(t: f64) -> [f64; 2] {
+    let (base_l, base_r) = match t {
+        t if t < 8.0 => (80.0, 80.0),
+        t if t < 16.0 => (110.0, 30.0),
+        t if t < 24.0 => (-50.0, 90.0),
+        t if t < 32.0 => (140.0, 140.0),
+        t if t < 40.0 => (20.0, -60.0),
+        t if t < 48.0 => (60.0, 100.0),
+        _ => (0.0, 0.0),
+    };
+    let tau = std::f64::consts::TAU;
+    let wiggle =
+        25.0 * (tau * 0.05 * t).sin() + 15.0 * (tau * 0.3 * t).sin() + 8.0 * (tau * 1.1 * t).sin();
+    [
+        base_l + wiggle,
+        base_r - 0.7 * wiggle + 10.0 * (tau * 0.3 * t + 1.0).cos(),
+    ]
+}
+
+/// The oracle: independent ODE, classical RK4.
+struct Oracle {
+    hull: HullParams,
+    thr: ThrusterParams,
+    /// Current over ground [n, e], m/s.
+    current: [f64; 2],
+    /// Wind force [n, e], N and its yaw arm, m.
+    wind: [f64; 2],
+    wind_arm_m: f64,
+}
+
+type X = [f64; 8];
+
+impl Oracle {
+    fn deriv(&self, x: &X, cmd: [f64; 2]) -> X {
+        let h = &self.hull;
+        let (m11, m22, m33) = (
+            h.rigid_mass_kg + h.added_mass_surge_kg,
+            h.rigid_mass_kg + h.added_mass_sway_kg,
+            h.yaw_inertia_kg_m2 + h.added_inertia_yaw_kg_m2,
+        );
+        let [_, _, psi, u, v, r, f1, f2] = *x;
+        let (s, c) = psi.sin_cos();
+        // Current in the body frame, relative velocity.
+        let uc = c * self.current[0] + s * self.current[1];
+        let vc = -s * self.current[0] + c * self.current[1];
+        let (ur, vr) = (u - uc, v - vc);
+        let fx = c * self.wind[0] + s * self.wind[1];
+        let fy = -s * self.wind[0] + c * self.wind[1];
+        let tau = [
+            f1 + f2 + fx,
+            fy,
+            self.thr.spacing_m * (f1 - f2) / 2.0 + self.wind_arm_m * fy,
+        ];
+        let cor = [-m22 * vr * r, m11 * ur * r, (m22 - m11) * ur * vr];
+        let damp = [
+            (h.d11_n_s_m + h.d11q_n_s2_m2 * ur.abs()) * ur,
+            (h.d22_n_s_m + h.d22q_n_s2_m2 * vr.abs()) * vr,
+            (h.d33_n_m_s + h.d33q_n_m_s2 * r.abs()) * r,
+        ];
+        let urd = (tau[0] - cor[0] - damp[0]) / m11;
+        let vrd = (tau[1] - cor[1] - damp[1]) / m22;
+        let rd = (tau[2] - cor[2] - damp[2]) / m33;
+        // nu_dot = nu_r_dot + nu_c_dot, nu_c_dot = -S(r) nu_c.
+        let ud = urd + r * vc;
+        let vd = vrd - r * uc;
+        let lag = |f: f64, cmd: f64| {
+            let target = cmd.clamp(-self.thr.reverse_max_n, self.thr.forward_max_n);
+            (target - f) / self.thr.time_constant_s
+        };
+        [
+            c * u - s * v,
+            s * u + c * v,
+            r,
+            ud,
+            vd,
+            rd,
+            lag(f1, cmd[0]),
+            lag(f2, cmd[1]),
+        ]
+    }
+
+    fn rk4(&self, x: &X, cmd: [f64; 2], h: f64) -> X {
+        let add = |a: &X, b: &X, k: f64| -> X { std::array::from_fn(|i| a[i] + k * b[i]) };
+        let k1 = self.deriv(x, cmd);
+        let k2 = self.deriv(&add(x, &k1, h / 2.0), cmd);
+        let k3 = self.deriv(&add(x, &k2, h / 2.0), cmd);
+        let k4 = self.deriv(&add(x, &k3, h), cmd);
+        std::array::from_fn(|i| x[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]))
+    }
+}
+
+struct MaxErr {
+    pos_m: f64,
+    psi_rad: f64,
+    vel_m_s: f64,
+    r_rad_s: f64,
+    thrust_n: f64,
+    max_speed_m_s: f64,
+    max_r_rad_s: f64,
+}
+
+fn compare(config: WorldConfig) -> MaxErr {
+    let start = BodyState {
+        north_m: 2.0,
+        east_m: -4.0,
+        psi_rad: 0.3,
+        ..Default::default()
+    };
+    let env = &config.environment;
+    let cur = env.current.towards_deg.to_radians();
+    let wind = env.wind.towards_deg.to_radians();
+    let oracle = Oracle {
+        hull: config.hull.clone(),
+        thr: config.thrusters.clone(),
+        current: [
+            env.current.speed_m_s * cur.cos(),
+            env.current.speed_m_s * cur.sin(),
+        ],
+        wind: [env.wind.force_n * wind.cos(), env.wind.force_n * wind.sin()],
+        wind_arm_m: env.wind.yaw_arm_m,
+    };
+    let mut plant = Plant::new(config, start).unwrap();
+    let mut x: X = [
+        start.north_m,
+        start.east_m,
+        start.psi_rad,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+    ];
+    let mut e = MaxErr {
+        pos_m: 0.0,
+        psi_rad: 0.0,
+        vel_m_s: 0.0,
+        r_rad_s: 0.0,
+        thrust_n: 0.0,
+        max_speed_m_s: 0.0,
+        max_r_rad_s: 0.0,
+    };
+    let periods = (DURATION_S / CONTROL_DT_S).round() as usize;
+    for k in 0..periods {
+        let cmd = command(k as f64 * CONTROL_DT_S);
+        plant.step(cmd[0], cmd[1], CONTROL_DT_S).unwrap();
+        for _ in 0..20 {
+            x = oracle.rk4(&x, cmd, 1e-3);
+        }
+        let p = plant.truth();
+        let f = plant.applied_thrust_n();
+        e.pos_m = e.pos_m.max((p.north_m - x[0]).hypot(p.east_m - x[1]));
+        e.psi_rad = e.psi_rad.max((p.psi_rad - x[2]).abs());
+        e.vel_m_s = e.vel_m_s.max((p.u_m_s - x[3]).hypot(p.v_m_s - x[4]));
+        e.r_rad_s = e.r_rad_s.max((p.r_rad_s - x[5]).abs());
+        e.thrust_n = e.thrust_n.max((f[0] - x[6]).abs().max((f[1] - x[7]).abs()));
+        e.max_speed_m_s = e.max_speed_m_s.max(x[3].hypot(x[4]));
+        e.max_r_rad_s = e.max_r_rad_s.max(x[5].abs());
+    }
+    assert!((plant.time_s() - DURATION_S).abs() < 1e-9);
+    e
+}
+
+fn assert_bounds(e: &MaxErr, label: &str) {
+    eprintln!(
+        "{label}: max error pos {:.2e} m, psi {:.2e} rad, vel {:.2e} m/s, r {:.2e} rad/s, thrust {:.2e} N \
+         (peak speed {:.2} m/s, peak r {:.2} rad/s)",
+        e.pos_m, e.psi_rad, e.vel_m_s, e.r_rad_s, e.thrust_n, e.max_speed_m_s, e.max_r_rad_s
+    );
+    // The input must really be rich: well into the unstable speed range and turning hard.
+    assert!(
+        e.max_speed_m_s > 2.0 && e.max_r_rad_s > 1.5,
+        "input too tame"
+    );
+    assert!(
+        e.pos_m < 2e-3,
+        "{label}: position error {} m >= 2 mm",
+        e.pos_m
+    );
+    assert!(
+        e.psi_rad < 5e-4,
+        "{label}: heading error {} rad >= 0.5 mrad",
+        e.psi_rad
+    );
+    assert!(
+        e.vel_m_s < 2e-4,
+        "{label}: velocity error {} m/s >= 0.2 mm/s",
+        e.vel_m_s
+    );
+    assert!(
+        e.r_rad_s < 2e-4,
+        "{label}: yaw-rate error {} rad/s >= 0.2 mrad/s",
+        e.r_rad_s
+    );
+    // Both integrate the lag exactly or to RK4 accuracy: agreement to 1e-6 N.
+    assert!(e.thrust_n < 1e-6, "{label}: thrust error {} N", e.thrust_n);
+}
+
+#[test]
+fn rapier_plant_matches_rk4_over_60_s_in_still_water() {
+    let e = compare(WorldConfig::default());
+    assert_bounds(&e, "still water");
+}
+
+#[test]
+fn rapier_plant_matches_rk4_over_60_s_with_current_and_wind() {
+    let config = WorldConfig {
+        environment: EnvironmentConfig {
+            current: CurrentConfig {
+                speed_m_s: 0.3,
+                towards_deg: 60.0,
+            },
+            wind: WindConfig {
+                force_n: 5.0,
+                towards_deg: 200.0,
+                yaw_arm_m: 0.15,
+                ..Default::default()
+            },
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    let e = compare(config);
+    assert_bounds(&e, "current + wind");
+}
+
+#[test]
+fn validation_error_is_second_order() {
+    let coarse = compare(WorldConfig {
+        time_step_s: 0.005,
+        ..Default::default()
+    });
+    let fine = compare(WorldConfig {
+        time_step_s: 0.0025,
+        ..Default::default()
+    });
+    let ratio_pos = coarse.pos_m / fine.pos_m;
+    let ratio_vel = coarse.vel_m_s / fine.vel_m_s;
+    eprintln!("error ratio for h / 2: position {ratio_pos:.2}, velocity {ratio_vel:.2}");
+    assert!(
+        (3.0..5.0).contains(&ratio_pos),
+        "position error ratio {ratio_pos} is not ~4 (second order)"
+    );
+    assert!(
+        (3.0..5.0).contains(&ratio_vel),
+        "velocity error ratio {ratio_vel} is not ~4 (second order)"
+    );
+}
