@@ -183,12 +183,16 @@ impl Core {
             fm[(VN, BG)] = -ja.x * dt2;
             fm[(VE, BG)] = -ja.y * dt2;
         }
-        // d a / d b_a = -R(psi_mid).
-        for (col, k) in [(BAX, 0), (BAY, 1)] {
-            fm[(N, col)] = -rot[(0, k)] * dt2;
-            fm[(E, col)] = -rot[(1, k)] * dt2;
-            fm[(VN, col)] = -rot[(0, k)] * dt;
-            fm[(VE, col)] = -rot[(1, k)] * dt;
+        // d a / d b_a = -R(psi_mid); meaningless while psi is unknown (the
+        // correlations would be built with a wrong rotation and survive the
+        // alignment), so the biases wait for the heading.
+        if self.heading_aligned {
+            for (col, k) in [(BAX, 0), (BAY, 1)] {
+                fm[(N, col)] = -rot[(0, k)] * dt2;
+                fm[(E, col)] = -rot[(1, k)] * dt2;
+                fm[(VN, col)] = -rot[(0, k)] * dt;
+                fm[(VE, col)] = -rot[(1, k)] * dt;
+            }
         }
         self.p = fm * self.p * fm.transpose();
 
@@ -337,7 +341,10 @@ impl Core {
 
     /// Heading measurement from the course over ground, when fast enough:
     /// (course, variance). Sideslip and current make course differ from
-    /// heading; the variance covers that (see [`NavConfig`]).
+    /// heading; the variance covers that (see [`NavConfig`]). The course
+    /// comes from the same GNSS velocity the velocity update used; that
+    /// correlation is ignored (documented approximation; the sideslip term
+    /// dominates the variance, so the double use adds little information).
     fn course_measurement(&self, g: &GnssSample, cfg: &NavConfig) -> Option<(f64, f64)> {
         let v = Vector2::from(g.velocity_ne_m_s?);
         let speed = v.norm();

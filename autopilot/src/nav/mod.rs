@@ -572,7 +572,9 @@ pub enum NavHealth {
         /// Time of the last fused GNSS position, s.
         since_s: f64,
     },
-    /// An input stopped: no sample for longer than its timeout.
+    /// An input stopped: no sample for longer than its timeout. In practice
+    /// the IMU: a GNSS outage is [`NavHealth::DeadReckoning`], because the
+    /// filter still has a valid estimate with a growing covariance.
     Stale {
         /// The silent input.
         input: NavInput,

@@ -1116,3 +1116,47 @@ fn gnss_queued_for_an_imu_that_stops_is_still_fused() {
     ));
     assert!(nav.update_gnss(&fix(1.1, 0.0)).is_err(), "fused once only");
 }
+
+#[test]
+fn gyro_bias_converges_without_dual_antenna_when_moving() {
+    let mut sc = Scenario::new(straight);
+    sc.dual_antenna_std_rad = None;
+    sc.duration_s = 120.0;
+    let r = run(&sc);
+    let e = r.points.last().unwrap().1.unwrap();
+    let err = (e.gyro_bias_rad_s - sc.gyro_bias_rad_s).abs();
+    let sd = r.nav.core.p[(ekf::BG, ekf::BG)].sqrt();
+    eprintln!("course-only gyro bias error {err:.2e}, reported std {sd:.2e}");
+    // Only the course (0.1 rad per fix) observes heading: a bias of
+    // 0.01 rad/s must still be known to a tenth of itself in 2 min, and the
+    // error must agree with the reported std.
+    assert!(err < 1.0e-3, "bias error {err}");
+    assert!(err < 3.0 * sd, "error {err} vs std {sd}");
+}
+
+#[test]
+fn gyro_bias_without_dual_antenna_absorbs_little_of_the_sideslip_rate() {
+    let mut sc = Scenario::new(weaving);
+    sc.dual_antenna_std_rad = None;
+    sc.duration_s = 120.0;
+    let r = run(&sc);
+    let e = r.points.last().unwrap().1.unwrap();
+    let err = (e.gyro_bias_rad_s - sc.gyro_bias_rad_s).abs();
+    // Course = heading + sideslip beta(t); the filter cannot tell d(beta)/dt
+    // from a gyro bias. Largest |d beta / dt| of the run, by differences:
+    let beta: Vec<f64> = r
+        .points
+        .iter()
+        .map(|p| p.0.s.v_m_s.atan2(p.0.s.u_m_s))
+        .collect();
+    let dt = r.points[1].0.t - r.points[0].0.t;
+    let max_beta_rate = beta
+        .windows(2)
+        .map(|w| ((w[1] - w[0]) / dt).abs())
+        .fold(0.0, f64::max);
+    eprintln!(
+        "course-only weaving gyro bias error {err:.2e}, max sideslip rate {max_beta_rate:.3} rad/s"
+    );
+    // The bias estimate takes up less than a tenth of that rate.
+    assert!(err < 0.1 * max_beta_rate, "bias error {err}");
+}
