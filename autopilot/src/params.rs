@@ -11,7 +11,7 @@
 //! controller = "ida-pbc"          # CTRL_TYPE: "ida-pbc" (0) or "los-pid" (1)
 //! loop_rate_hz = 50.0             # LOOP_RATE_HZ
 //! arming_check = 1                # ARMING_CHECK
-//! [ida_pbc]                       # IDA_*: kd1, kd2, s22_u, s22_r, delta_m, cg_comp, cg_comp_min_speed_m_s
+//! [ida_pbc]                       # IDA_*: kd1, kd2, s22_u, s22_r, delta_m, cg_comp, cg_comp_min_speed_m_s, cg_comp_sideslip
 //! [observer]                      # OBS_*: enable, alpha_u, alpha_v, alpha_r
 //! [los_pid]                       # LOS_*: see LosPidGains
 //! [mission]                       # wp_speed_m_s, wp_accel_m_s2, wp_radius_m, speed_max_m_s
@@ -546,6 +546,13 @@ static TABLE: &[Entry] = &[
         0.2,
         "Reference speed for the full CG shift (fades out at half)",
         |p| p.ida_pbc.cg_comp_min_speed_m_s
+    ),
+    flag!(
+        "IDA_CG_SLIP",
+        "ida_pbc.cg_comp_sideslip",
+        1.0,
+        "CG shift along the modelled heading (tangent minus sideslip)",
+        |p| p.ida_pbc.cg_comp_sideslip
     ),
     flag!(
         "OBS_ENABLE",

@@ -28,6 +28,17 @@
 //! w(s) is a C2 smootherstep from 0 at s <= v_min/2 to 1 at s >= v_min: no
 //! shift (and no division) for a slow or stopped reference. Velocity and
 //! acceleration of p_t are analytic (they need the reference's jerk).
+//!
+//! The heading does not follow the path tangent in a turn: the hull slips
+//! (course - heading = beta, a sway velocity outward). With the tangent shift
+//! alone the CG then misses the path by about 2 delta sin(beta/2) (0.14 m on
+//! the paper's bow). With `cg_comp_sideslip` the shift is taken along the
+//! heading a hull moving exactly on the reference would have, psi_t = chi -
+//! beta, where beta follows the sway row of eq. 6 along the reference
+//! ([`sideslip_rates`], integrated by the controller with Heun's method, so
+//! the controller then has state and uses `dt_s`). Then the look-ahead point
+//! on p_t and the CG on p_d are one consistent motion of the hull, and the
+//! stable zero dynamics (NOTES.md) bring the boat onto it.
 
 use nalgebra::Vector2;
 use serde::{Deserialize, Serialize};
@@ -59,6 +70,9 @@ pub struct IdaPbcGains {
     /// Reference speed above which the CG shift is complete, m/s (it fades
     /// smoothly to zero at half this speed). Range [0.01, 10].
     pub cg_comp_min_speed_m_s: f64,
+    /// With `cg_comp`: take the shift along the reference motion's heading
+    /// (tangent minus the modelled sideslip) instead of the tangent.
+    pub cg_comp_sideslip: bool,
 }
 
 impl Default for IdaPbcGains {
@@ -74,6 +88,7 @@ impl Default for IdaPbcGains {
             delta_m: 0.5,
             cg_comp: true,
             cg_comp_min_speed_m_s: 0.2,
+            cg_comp_sideslip: true,
         }
     }
 }
@@ -188,13 +203,15 @@ pub struct IdaPbcTerms {
     pub hd_potential_j: f64,
 }
 
-/// The IDA-PBC tracker (eqs. 33-40, corrected). Memoryless: the law is a
-/// static function of the input, so `dt_s` is ignored and `reset` only clears
-/// the logged terms.
+/// The IDA-PBC tracker (eqs. 33-40, corrected). The law itself is a static
+/// function of the input; the only state is the reference-motion sideslip of
+/// the CG compensation (integrated over `dt_s`, in (0, 0.5] s; other values
+/// hold it). `reset` clears it and the logged terms.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct IdaPbcController {
     gains: IdaPbcGains,
     model: VesselParams,
+    slip: Option<SideslipState>,
     #[serde(skip)]
     last: Option<IdaPbcTerms>,
 }
@@ -206,6 +223,7 @@ impl IdaPbcController {
         Ok(Self {
             gains,
             model,
+            slip: None,
             last: None,
         })
     }
@@ -227,19 +245,80 @@ impl IdaPbcController {
         self.last
     }
 
+    /// Sideslip state of the CG compensation (`None` when off or slow).
+    pub fn sideslip(&self) -> Option<SideslipState> {
+        self.slip
+    }
+
+    /// Advances the reference-motion sideslip to the current reference
+    /// (Heun's method over `dt_s`); started at its quasi-steady value.
+    fn advance_sideslip(&mut self, input: &ControlInput, dt_s: f64) {
+        let g = &self.gains;
+        if !(g.cg_comp && g.cg_comp_sideslip) || input.check().is_err() {
+            self.slip = None;
+            return;
+        }
+        let vmin = 0.5 * g.cg_comp_min_speed_m_s;
+        let tau2 = input.disturbance_n.y;
+        let rates = |b: f64| sideslip_rates(&self.model, &input.reference, b, tau2, vmin);
+        let beta = match self.slip {
+            Some(st) if dt_s.is_finite() && dt_s > 0.0 && dt_s <= 0.5 => {
+                let pred =
+                    (st.beta_rad + dt_s * st.beta_dot_rad_s).clamp(-BETA_MAX_RAD, BETA_MAX_RAD);
+                match rates(pred) {
+                    Some((f_pred, _)) => st.beta_rad + 0.5 * dt_s * (st.beta_dot_rad_s + f_pred),
+                    None => {
+                        self.slip = None;
+                        return;
+                    }
+                }
+            }
+            Some(st) => st.beta_rad,
+            None => {
+                // Quasi-steady start (beta_dot = 0, linear damping).
+                let r = &input.reference;
+                let s = r.vel_m_s.norm();
+                if s.is_nan() || s <= vmin {
+                    return;
+                }
+                let chi_dot = (r.vel_m_s.x * r.acc_m_s2.y - r.vel_m_s.y * r.acc_m_s2.x) / (s * s);
+                let u_dot = r.vel_m_s.dot(&r.acc_m_s2) / s;
+                let m = &self.model;
+                (-m.m11_kg * s * chi_dot + tau2).atan2(m.d22_n_s_m * s + m.m22_kg * u_dot)
+            }
+        }
+        .clamp(-BETA_MAX_RAD, BETA_MAX_RAD);
+        self.slip = rates(beta).map(|(b_dot, _)| SideslipState {
+            beta_rad: beta,
+            beta_dot_rad_s: b_dot,
+        });
+    }
+
     /// The point the look-ahead point tracks, with velocity and acceleration:
-    /// p_d itself, or p_d + delta w(s) t_hat with CG compensation.
+    /// p_d itself, or p_d + delta w(s) h(chi - beta) with CG compensation
+    /// (beta = 0 without the sideslip part). `tau2_n` is the sway disturbance
+    /// estimate the sideslip model uses.
     pub fn tracked_point(
         &self,
         reference: &RefSample,
+        tau2_n: f64,
     ) -> (Vector2<f64>, Vector2<f64>, Vector2<f64>) {
         if !self.gains.cg_comp {
             return (reference.pos_m, reference.vel_m_s, reference.acc_m_s2);
         }
+        let vmin = 0.5 * self.gains.cg_comp_min_speed_m_s;
+        let beta = self
+            .slip
+            .and_then(|st| {
+                sideslip_rates(&self.model, reference, st.beta_rad, tau2_n, vmin)
+                    .map(|(b_dot, b_ddot)| (st.beta_rad, b_dot, b_ddot))
+            })
+            .unwrap_or((0.0, 0.0, 0.0));
         let (g, g_dot, g_ddot) = cg_shift(
             reference,
             self.gains.delta_m,
             self.gains.cg_comp_min_speed_m_s,
+            beta,
         );
         (
             reference.pos_m + g,
@@ -265,7 +344,7 @@ impl IdaPbcController {
         let (u, v, r) = (nu.x, nu.y, nu.z);
         let tauhat = input.disturbance_n;
 
-        let (pt, pt_dot, pt_ddot) = self.tracked_point(&input.reference);
+        let (pt, pt_dot, pt_ddot) = self.tracked_point(&input.reference, tauhat.y);
         let rt = rotation(s.psi_rad).transpose();
         let heading = Vector2::new(s.psi_rad.cos(), s.psi_rad.sin());
         // Look-ahead point and its body-frame error (sec. 4.2, Appendix A corrected).
@@ -318,7 +397,8 @@ impl IdaPbcController {
 }
 
 impl Controller for IdaPbcController {
-    fn step(&mut self, input: &ControlInput, _dt_s: f64) -> ControlOutput {
+    fn step(&mut self, input: &ControlInput, dt_s: f64) -> ControlOutput {
+        self.advance_sideslip(input, dt_s);
         self.last = self.compute(input);
         match self.last {
             Some(t) => ControlOutput {
@@ -332,6 +412,7 @@ impl Controller for IdaPbcController {
     }
 
     fn reset(&mut self) {
+        self.slip = None;
         self.last = None;
     }
 
@@ -340,17 +421,33 @@ impl Controller for IdaPbcController {
     }
 }
 
-/// CG-compensation shift g = delta phi(s) v, phi = w(s)/s, s = |v|, and its
-/// first two time derivatives, for the reference velocity v = pd_dot,
-/// acceleration a and jerk j:
-/// g_dot = delta (phi' s_dot v + phi a),
-/// g_ddot = delta (phi'' s_dot^2 v + phi' s_ddot v + 2 phi' s_dot a + phi j),
-/// s_dot = v.a / s, s_ddot = (a.a + v.j - s_dot^2) / s.
-/// Zero (with zero derivatives) below half of `min_speed_m_s`.
+/// Sideslip of the reference motion, for the CG compensation (module docs).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct SideslipState {
+    /// beta = course - heading of a hull moving exactly along the reference, rad.
+    pub beta_rad: f64,
+    /// d beta / dt at the last step, rad/s.
+    pub beta_dot_rad_s: f64,
+}
+
+/// Largest sideslip the reference model may take, rad (60 degrees).
+const BETA_MAX_RAD: f64 = 1.047;
+
+/// CG-compensation shift g = delta w(s) h(psi_t), h = [cos, sin], with
+/// psi_t = chi - beta the heading of a hull moving along the reference
+/// (chi = atan2(pd_dot) the course, beta its sideslip, rad, with first and
+/// second derivatives `beta` = (beta, beta_dot, beta_ddot); zero gives the
+/// plain tangent shift delta w(s) t_hat), and the first two time derivatives:
+/// g_dot = delta (w' s_dot h + w psi_t_dot h_perp),
+/// g_ddot = delta ((w'' s_dot^2 + w' s_ddot - w psi_t_dot^2) h + (2 w' s_dot psi_t_dot + w psi_t_ddot) h_perp),
+/// with s = |pd_dot|, s_dot = v.a / s, s_ddot = (a.a + v.j - s_dot^2) / s,
+/// chi_dot = (v x a) / s^2, chi_ddot = (v x j) / s^2 - 2 (v x a)(v.a) / s^4.
+/// Zero (with zero derivatives) at or below half of `min_speed_m_s`.
 pub fn cg_shift(
     reference: &RefSample,
     delta_m: f64,
     min_speed_m_s: f64,
+    beta: (f64, f64, f64),
 ) -> (Vector2<f64>, Vector2<f64>, Vector2<f64>) {
     let (v, a, j) = (reference.vel_m_s, reference.acc_m_s2, reference.jerk_m_s3);
     let s = v.norm();
@@ -371,16 +468,65 @@ pub fn cg_shift(
             60.0 * x * (1.0 - x) * (1.0 - 2.0 * x) / (width * width),
         )
     };
-    let phi = w / s;
-    let phi1 = w1 / s - w / (s * s);
-    let phi2 = w2 / s - 2.0 * w1 / (s * s) + 2.0 * w / (s * s * s);
+    let cross = |p: &Vector2<f64>, q: &Vector2<f64>| p.x * q.y - p.y * q.x;
+    let s2 = s * s;
     let s_dot = v.dot(&a) / s;
     let s_ddot = (a.dot(&a) + v.dot(&j) - s_dot * s_dot) / s;
-    let g = delta_m * phi * v;
-    let g_dot = delta_m * (phi1 * s_dot * v + phi * a);
-    let g_ddot =
-        delta_m * (phi2 * s_dot * s_dot * v + phi1 * s_ddot * v + 2.0 * phi1 * s_dot * a + phi * j);
+    let chi_dot = cross(&v, &a) / s2;
+    let chi_ddot = cross(&v, &j) / s2 - 2.0 * cross(&v, &a) * v.dot(&a) / (s2 * s2);
+    let psi = v.y.atan2(v.x) - beta.0;
+    let psi_dot = chi_dot - beta.1;
+    let psi_ddot = chi_ddot - beta.2;
+    let h = Vector2::new(psi.cos(), psi.sin());
+    let hp = Vector2::new(-psi.sin(), psi.cos());
+    let g = delta_m * w * h;
+    let g_dot = delta_m * (w1 * s_dot * h + w * psi_dot * hp);
+    let g_ddot = delta_m
+        * ((w2 * s_dot * s_dot + w1 * s_ddot - w * psi_dot * psi_dot) * h
+            + (2.0 * w1 * s_dot * psi_dot + w * psi_ddot) * hp);
     (g, g_dot, g_ddot)
+}
+
+/// Sideslip dynamics of a hull moving exactly along the reference (sway row
+/// of eq. 6 with u = U cos beta, v = U sin beta, r = chi_dot - beta_dot):
+/// beta_dot = [-m11 U cos(b) chi_dot - D22(v) v + tau2 - m22 U_dot sin(b)] / ((m22 - m11) U cos(b)),
+/// stable (d beta_dot / d beta ~ -d22 / (m22 - m11)) when m22 > m11.
+/// Returns (beta_dot, beta_ddot) for the sideslip `b`, `tau2` the sway
+/// disturbance estimate; `None` below `min_speed_m_s` or when m22 <= m11.
+pub fn sideslip_rates(
+    model: &VesselParams,
+    reference: &RefSample,
+    b: f64,
+    tau2_n: f64,
+    min_speed_m_s: f64,
+) -> Option<(f64, f64)> {
+    let (v, a, j) = (reference.vel_m_s, reference.acc_m_s2, reference.jerk_m_s3);
+    let s = v.norm();
+    let dm = model.m22_kg - model.m11_kg;
+    if s.is_nan() || s <= min_speed_m_s || dm <= 0.0 {
+        return None;
+    }
+    let cross = |p: &Vector2<f64>, q: &Vector2<f64>| p.x * q.y - p.y * q.x;
+    let s2 = s * s;
+    let u_dot = v.dot(&a) / s;
+    let u_ddot = (a.dot(&a) + v.dot(&j) - u_dot * u_dot) / s;
+    let chi_dot = cross(&v, &a) / s2;
+    let chi_ddot = cross(&v, &j) / s2 - 2.0 * cross(&v, &a) * v.dot(&a) / (s2 * s2);
+    let (sb, cb) = b.sin_cos();
+    let (m11, m22) = (model.m11_kg, model.m22_kg);
+    let sway = s * sb;
+    let d22 = model.d22_n_s_m + model.d22q_n_s2_m2 * sway.abs();
+    let d22_slope = model.d22_n_s_m + 2.0 * model.d22q_n_s2_m2 * sway.abs();
+    let num = -m11 * s * cb * chi_dot - d22 * sway + tau2_n - m22 * u_dot * sb;
+    let den = dm * s * cb;
+    let b_dot = num / den;
+    let sway_dot = u_dot * sb + s * cb * b_dot;
+    let num_dot = -m11 * (u_dot * cb * chi_dot - s * sb * b_dot * chi_dot + s * cb * chi_ddot)
+        - d22_slope * sway_dot
+        - m22 * (u_ddot * sb + u_dot * cb * b_dot);
+    let den_dot = dm * (u_dot * cb - s * sb * b_dot);
+    let b_ddot = (num_dot * den - num * den_dot) / (den * den);
+    (b_dot.is_finite() && b_ddot.is_finite()).then_some((b_dot, b_ddot))
 }
 
 #[cfg(test)]
@@ -531,49 +677,142 @@ mod tests {
     #[test]
     fn cg_compensation_brings_cg_onto_the_path() {
         let off = IdaPbcGains::paper();
-        let on = IdaPbcGains {
+        let tangent = IdaPbcGains {
             cg_comp: true,
+            cg_comp_sideslip: false,
             ..off
         };
+        let full = IdaPbcGains {
+            cg_comp: true,
+            cg_comp_sideslip: true,
+            ..off
+        };
+        let cg = |rows: &[Row]| rms(rows, 20.0, |r| r.cg_error_m());
+        let la = |rows: &[Row]| rms(rows, 20.0, |r| r.out.tracking_error_m.norm());
         let rows_off = paper_run(off, 50.0, 60.0, true);
-        let rows_on = paper_run(on, 50.0, 60.0, true);
-        let cg_off = rms(&rows_off, 20.0, |r| r.cg_error_m());
-        let cg_on = rms(&rows_on, 20.0, |r| r.cg_error_m());
-        let la_on = rms(&rows_on, 20.0, |r| {
-            (r.state.position() + on.delta_m * heading(r) - tracked(&on, r)).norm()
+        let rows_tan = paper_run(tangent, 50.0, 60.0, true);
+        let rows_full = paper_run(full, 50.0, 60.0, true);
+        // The tangent shift leaves the CG off by the sideslip angle beta =
+        // atan2(v, u): 2 delta sin(beta / 2), plus the look-ahead error.
+        let slip = rms(&rows_tan, 20.0, |r| {
+            2.0 * off.delta_m * (r.state.v_m_s.atan2(r.state.u_m_s) / 2.0).sin()
         });
-        // What the tangent shift cannot remove: the CG sits delta behind the
-        // look-ahead point along the heading, the shift puts it along the path
-        // tangent; they differ by the sideslip angle beta = atan2(v, u), so the
-        // CG is off by 2 delta sin(beta / 2) plus the look-ahead error.
-        let slip = rms(&rows_on, 20.0, |r| {
-            2.0 * on.delta_m * (r.state.v_m_s.atan2(r.state.u_m_s) / 2.0).sin()
-        });
+        let (c_off, c_tan, c_full) = (cg(&rows_off), cg(&rows_tan), cg(&rows_full));
+        let (l_tan, l_full) = (la(&rows_tan), la(&rows_full));
         eprintln!(
-            "CG RMS: {cg_off:.4} m without, {cg_on:.4} m with compensation; look-ahead {la_on:.4} m, sideslip term {slip:.4} m"
+            "paper bow 50 Hz, CG RMS: {c_off:.4} m plain, {c_tan:.4} m tangent shift (sideslip term {slip:.4}, \
+             look-ahead {l_tan:.4}), {c_full:.4} m with sideslip model (look-ahead {l_full:.4} m)"
         );
         // Without: the CG sits delta behind by construction.
-        assert!((cg_off - off.delta_m).abs() < 0.01, "{cg_off}");
-        // With: no more than the sideslip term plus the look-ahead error.
+        assert!((c_off - off.delta_m).abs() < 0.01, "{c_off}");
+        // Tangent shift: no more than the sideslip term plus the look-ahead error.
         assert!(
-            cg_on <= slip + la_on + 1e-3,
-            "CG RMS with compensation {cg_on} m"
+            c_tan <= slip + l_tan + 1e-3,
+            "tangent shift: CG RMS {c_tan} m"
         );
+        // With the sideslip model the CG follows the path about as well as the
+        // look-ahead point follows its point: within 3x its error.
         assert!(
-            cg_on < 0.3 * off.delta_m,
-            "CG RMS with compensation {cg_on} m"
+            c_full <= 3.0 * l_full,
+            "sideslip model: CG RMS {c_full} m vs look-ahead {l_full} m"
         );
     }
 
-    fn heading(r: &Row) -> Vector2<f64> {
-        Vector2::new(r.state.psi_rad.cos(), r.state.psi_rad.sin())
+    #[test]
+    fn cg_shift_with_sideslip_matches_finite_differences() {
+        // beta(t) = 0.2 sin(0.7 t) with analytic derivatives, on the paper's bow.
+        let beta = |t: f64| {
+            (
+                0.2 * (0.7 * t).sin(),
+                0.14 * (0.7 * t).cos(),
+                -0.098 * (0.7 * t).sin(),
+            )
+        };
+        let h = 1e-5;
+        for t in [0.7, 3.3, 12.1] {
+            let (_, gd, gdd) = cg_shift(&bow(t, 1.0), 0.5, 0.2, beta(t));
+            let (gp, gdp, _) = cg_shift(&bow(t + h, 1.0), 0.5, 0.2, beta(t + h));
+            let (gm, gdm, _) = cg_shift(&bow(t - h, 1.0), 0.5, 0.2, beta(t - h));
+            assert!(
+                ((gp - gm) / (2.0 * h) - gd).norm() < 1e-6,
+                "g_dot at t = {t}"
+            );
+            assert!(
+                ((gdp - gdm) / (2.0 * h) - gdd).norm() < 1e-5,
+                "g_ddot at t = {t}"
+            );
+        }
     }
 
-    fn tracked(g: &IdaPbcGains, r: &Row) -> Vector2<f64> {
-        IdaPbcController::new(*g, VesselParams::default())
-            .unwrap()
-            .tracked_point(&r.reference)
-            .0
+    #[test]
+    fn sideslip_second_derivative_matches_finite_differences() {
+        // beta_ddot = d/dt F(beta(t), t) along beta_dot = F: central difference
+        // with beta(t +- h) = beta -+ h F (exact to O(h^2)).
+        let m = VesselParams {
+            d22q_n_s2_m2: 20.0,
+            ..VesselParams::default()
+        };
+        let h = 1e-5;
+        for (t, b) in [(0.7, 0.05), (3.3, -0.2), (12.1, 0.3)] {
+            let (f, f_dot) = sideslip_rates(&m, &bow(t, 1.0), b, 0.3, 0.1).unwrap();
+            let (fp, _) = sideslip_rates(&m, &bow(t + h, 1.0), b + h * f, 0.3, 0.1).unwrap();
+            let (fm, _) = sideslip_rates(&m, &bow(t - h, 1.0), b - h * f, 0.3, 0.1).unwrap();
+            assert!(
+                ((fp - fm) / (2.0 * h) - f_dot).abs() < 1e-5 * (1.0 + f_dot.abs()),
+                "t = {t}"
+            );
+        }
+    }
+
+    #[test]
+    fn sideslip_points_the_bow_into_the_turn() {
+        // Steady starboard turn (clockwise circle, 5 m radius, 1 m/s): the bow
+        // points inside the turn, sway is outward: beta < 0 (course left of heading).
+        let m = VesselParams::default();
+        let (w, rad) = (0.2, 5.0);
+        let c = |t: f64| RefSample {
+            pos_m: Vector2::new(rad * (w * t).sin(), -rad * (w * t).cos()),
+            vel_m_s: Vector2::new(rad * w * (w * t).cos(), rad * w * (w * t).sin()),
+            acc_m_s2: Vector2::new(-rad * w * w * (w * t).sin(), rad * w * w * (w * t).cos()),
+            jerk_m_s3: Vector2::new(
+                -rad * w * w * w * (w * t).cos(),
+                -rad * w * w * w * (w * t).sin(),
+            ),
+        };
+        let mut ctrl = IdaPbcController::new(IdaPbcGains::default(), m.clone()).unwrap();
+        for k in 0..1000 {
+            let input = ControlInput {
+                state: VesselState::default(),
+                reference: c(k as f64 * 0.02),
+                disturbance_n: Vector3::zeros(),
+            };
+            ctrl.step(&input, 0.02);
+        }
+        let b = ctrl.sideslip().unwrap().beta_rad;
+        // Quasi-steady sway of eq. 6: v = -m11 U r / d22 with r = U / R.
+        let expect = (-m.m11_kg * 1.0 * 0.2 / m.d22_n_s_m).atan2(1.0);
+        assert!(
+            b < 0.0 && (b - expect).abs() < 1e-3,
+            "beta {b} rad, quasi-steady {expect} rad"
+        );
+    }
+
+    #[test]
+    fn sideslip_state_cleared_by_reset_and_at_rest() {
+        let mut ctrl =
+            IdaPbcController::new(IdaPbcGains::default(), VesselParams::default()).unwrap();
+        let mut input = ControlInput {
+            state: VesselState::default(),
+            reference: bow(1.0, 1.0),
+            disturbance_n: Vector3::zeros(),
+        };
+        ctrl.step(&input, 0.02);
+        assert!(ctrl.sideslip().is_some());
+        ctrl.reset();
+        assert!(ctrl.sideslip().is_none());
+        input.reference = RefSample::default();
+        let out = ctrl.step(&input, 0.02);
+        assert!(ctrl.sideslip().is_none() && out.tau_u_n.is_finite());
     }
 
     #[test]
@@ -604,9 +843,9 @@ mod tests {
     fn cg_shift_derivatives_match_finite_differences() {
         let h = 1e-5;
         for t in [0.7, 3.3, 12.1] {
-            let (_, gd, gdd) = cg_shift(&bow(t, 1.0), 0.5, 0.2);
-            let (gp, gdp, _) = cg_shift(&bow(t + h, 1.0), 0.5, 0.2);
-            let (gm, gdm, _) = cg_shift(&bow(t - h, 1.0), 0.5, 0.2);
+            let (_, gd, gdd) = cg_shift(&bow(t, 1.0), 0.5, 0.2, (0.0, 0.0, 0.0));
+            let (gp, gdp, _) = cg_shift(&bow(t + h, 1.0), 0.5, 0.2, (0.0, 0.0, 0.0));
+            let (gm, gdm, _) = cg_shift(&bow(t - h, 1.0), 0.5, 0.2, (0.0, 0.0, 0.0));
             assert!(
                 ((gp - gm) / (2.0 * h) - gd).norm() < 1e-6,
                 "g_dot at t = {t}"
@@ -634,9 +873,9 @@ mod tests {
         let h = 1e-5;
         // Speed 0.1 t crosses the fade band [0.1, 0.2] m/s for t in [1, 2] s.
         for t in [0.5, 1.0 + 1e-3, 1.3, 1.5, 1.9, 2.5] {
-            let (g, gd, gdd) = cg_shift(&ramp(t), 0.5, 0.2);
-            let (gp, gdp, _) = cg_shift(&ramp(t + h), 0.5, 0.2);
-            let (gm, gdm, _) = cg_shift(&ramp(t - h), 0.5, 0.2);
+            let (g, gd, gdd) = cg_shift(&ramp(t), 0.5, 0.2, (0.0, 0.0, 0.0));
+            let (gp, gdp, _) = cg_shift(&ramp(t + h), 0.5, 0.2, (0.0, 0.0, 0.0));
+            let (gm, gdm, _) = cg_shift(&ramp(t - h), 0.5, 0.2, (0.0, 0.0, 0.0));
             assert!(g.norm() <= 0.5 + 1e-12);
             assert!(
                 ((gp - gm) / (2.0 * h) - gd).norm() < 1e-6,
@@ -647,9 +886,9 @@ mod tests {
                 "g_ddot at t = {t}"
             );
         }
-        let (g0, _, _) = cg_shift(&ramp(0.0), 0.5, 0.2);
+        let (g0, _, _) = cg_shift(&ramp(0.0), 0.5, 0.2, (0.0, 0.0, 0.0));
         assert_eq!(g0, Vector2::zeros(), "no shift (and no NaN) at rest");
-        let (g3, _, _) = cg_shift(&ramp(3.0), 0.5, 0.2);
+        let (g3, _, _) = cg_shift(&ramp(3.0), 0.5, 0.2, (0.0, 0.0, 0.0));
         assert!(
             (g3 - Vector2::new(0.3, 0.4)).norm() < 1e-12,
             "full shift delta t_hat above the threshold"
