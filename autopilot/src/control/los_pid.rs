@@ -73,21 +73,27 @@ pub struct LosPidGains {
 }
 
 impl LosPidGains {
-    /// Defaults for the default boat at 50 Hz (module tests: tuned by a grid
-    /// on the half-frequency bow with thrust limits and lag).
+    /// Defaults for the default boat, valid from 5 Hz up. Tuned by
+    /// `tune_baseline_grid` (module tests) on the half-frequency bow with
+    /// thrust limits and 0.1 s lag at 50 Hz, no sensor noise: the best point
+    /// of a moderate grid (pos_p 0.3-2, hdg_p 1-5, rat_p 40-250, spd_p
+    /// 80-300, rat_i 0-100), CG RMS 0.060 m. A wider grid keeps improving
+    /// at its edge (pos_p 4, spd_p 500, hdg_p 4, rat_p 250: 0.032 m) by gains
+    /// that amplify GNSS noise; for a fair comparison on a noisy scenario,
+    /// re-run the grid there. Feed-forwards are the hull's d11, m11, d33.
     pub const DEFAULT: Self = Self {
-        pos_p: 0.8,
+        pos_p: 2.0,
         speed_max_m_s: 3.0,
         spd_ff: 77.6,
         spd_aff: 65.5,
-        spd_p: 150.0,
+        spd_p: 300.0,
         spd_i: 50.0,
         spd_imax_n: 100.0,
-        hdg_p: 2.0,
+        hdg_p: 3.0,
         rate_max_rad_s: 2.0,
         rat_ff: 44.5,
-        rat_p: 120.0,
-        rat_i: 30.0,
+        rat_p: 150.0,
+        rat_i: 10.0,
         rat_d: 0.0,
         rat_imax_n_m: 40.0,
     };
@@ -460,11 +466,12 @@ mod tests {
         let mut input = ControlInput {
             state: VesselState::default(),
             reference: RefSample {
-                vel_m_s: Vector2::new(1.0, 0.0),
+                vel_m_s: Vector2::new(0.2, 0.0),
                 ..Default::default()
             },
             disturbance_n: Vector3::zeros(),
         };
+        // 0.2 m/s asks 75 N, inside the limits, so the integrator runs.
         c.step(&input, 0.02);
         assert!(c.state().speed_integral_n > 0.0);
         input.reference.pos_m.x = f64::INFINITY;
@@ -496,5 +503,40 @@ mod tests {
         };
         let e = LosPidController::new(g, VesselParams::default()).unwrap_err();
         assert!(matches!(e, ControlError::BadGain { gain: "hdg_p", .. }));
+    }
+
+    /// Grid search used to pick [`LosPidGains::DEFAULT`] (run with
+    /// `cargo test --release -p autopilot tune_baseline -- --ignored --nocapture`):
+    /// CG RMS after 20 s on the half-frequency bow, thrust limits, 0.1 s lag, 50 Hz.
+    #[test]
+    #[ignore]
+    fn tune_baseline_grid() {
+        let model = VesselParams::default();
+        let mut best = (f64::INFINITY, LosPidGains::default());
+        for pos_p in [0.3, 0.6, 1.0, 1.5, 2.0] {
+            for hdg_p in [1.0, 2.0, 3.0, 5.0] {
+                for rat_p in [40.0, 80.0, 150.0, 250.0] {
+                    for spd_p in [80.0, 150.0, 300.0] {
+                        for rat_i in [0.0, 30.0, 100.0] {
+                            let g = LosPidGains {
+                                pos_p,
+                                hdg_p,
+                                rat_p,
+                                spd_p,
+                                rat_i,
+                                ..LosPidGains::default()
+                            };
+                            let mut c = LosPidController::new(g, model.clone()).unwrap();
+                            let rows = bow_run(&mut c, None, 80.0);
+                            let e = rms(&rows, 20.0, |r| r.cg_error_m());
+                            if e < best.0 {
+                                best = (e, g);
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        eprintln!("best CG RMS {:.4} m with {:?}", best.0, best.1);
     }
 }
