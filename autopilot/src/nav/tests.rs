@@ -63,6 +63,28 @@ fn weaving(t: f64) -> Kin {
     }
 }
 
+/// Still for 10 s, then a smooth 10 s run-up to 1.5 m/s straight ahead.
+fn moving_off(t: f64) -> Kin {
+    let (u, u_dot) = if t < 10.0 {
+        (0.0, 0.0)
+    } else if t < 20.0 {
+        let a = std::f64::consts::PI * (t - 10.0) / 10.0;
+        (
+            0.75 * (1.0 - a.cos()),
+            0.75 * a.sin() * std::f64::consts::PI / 10.0,
+        )
+    } else {
+        (1.5, 0.0)
+    };
+    Kin {
+        u,
+        v: 0.0,
+        r: 0.0,
+        u_dot,
+        v_dot: 0.0,
+    }
+}
+
 /// A steady circle: u = 1.5 m/s, r = 0.2 rad/s, steady sideslip.
 fn circle(_t: f64) -> Kin {
     Kin {
@@ -93,6 +115,8 @@ struct Scenario {
     imu_gap_s: Option<(f64, f64)>,
     /// Offset of the GNSS samples' times from the IMU grid, s.
     gnss_phase_s: f64,
+    /// The receiver gives position only.
+    no_gnss_velocity: bool,
     seed: u64,
     config: NavConfig,
 }
@@ -114,6 +138,7 @@ impl Scenario {
             dropout_s: None,
             imu_gap_s: None,
             gnss_phase_s: 0.0,
+            no_gnss_velocity: false,
             seed: 7,
             config: NavConfig::default(),
         }
@@ -204,6 +229,14 @@ fn generate(sc: &Scenario) -> (Vec<Input>, Vec<Truth>) {
                 heading_rad: sc
                     .dual_antenna_std_rad
                     .map(|sd| wrap_pi(y[2] + sd * normal(&mut rng))),
+            };
+            let g = if sc.no_gnss_velocity {
+                GnssSample {
+                    velocity_ne_m_s: None,
+                    ..g
+                }
+            } else {
+                g
             };
             let dropped = sc.dropout_s.is_some_and(|(a, b)| t >= a && t < b);
             if !dropped {
@@ -1159,4 +1192,48 @@ fn gyro_bias_without_dual_antenna_absorbs_little_of_the_sideslip_rate() {
     );
     // The bias estimate takes up less than a tenth of that rate.
     assert!(err < 0.1 * max_beta_rate, "bias error {err}");
+}
+
+#[test]
+fn position_only_gnss_still_tracks() {
+    let mut sc = Scenario::new(weaving);
+    sc.no_gnss_velocity = true;
+    let r = run(&sc);
+    let s = stats(&r, SETTLED_S, sc.duration_s);
+    eprintln!("position only: {s:?}");
+    assert!(s.pos_rms_m < sc.gnss_pos_std_m, "{s:?}");
+    assert!(s.heading_rms_rad < 0.01, "{s:?}");
+    // Velocity from differentiated 2 cm fixes at 5 Hz plus the IMU: within
+    // twice the RTK velocity noise.
+    assert!(s.vel_ne_rms_m_s < 2.0 * sc.gnss_vel_std_m_s, "{s:?}");
+}
+
+#[test]
+fn heading_aligns_from_course_once_the_boat_moves_off() {
+    let mut sc = Scenario::new(moving_off);
+    sc.dual_antenna_std_rad = None;
+    let r = run(&sc);
+    assert_eq!(
+        at(&r, 9.0).2,
+        NavHealth::Initialising {
+            waiting_for: InitStage::Heading
+        }
+    );
+    let first_ok = r
+        .points
+        .iter()
+        .find(|p| p.2 == NavHealth::Ok)
+        .expect("aligns when moving");
+    // Course is used from 0.5 m/s, reached 3.9 s into the run-up.
+    eprintln!("heading aligned, health ok at t {:.2} s", first_ok.0.t);
+    assert!(
+        first_ok.0.t > 13.5 && first_ok.0.t < 15.0,
+        "t {}",
+        first_ok.0.t
+    );
+    let s = stats(&r, 30.0, sc.duration_s);
+    eprintln!("moving off: {s:?}");
+    assert!(s.heading_rms_rad < 0.02, "{s:?}");
+    assert!(s.pos_rms_m < sc.gnss_pos_std_m, "{s:?}");
+    assert_eq!(r.points.last().unwrap().2, NavHealth::Ok);
 }
