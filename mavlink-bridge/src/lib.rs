@@ -1,1 +1,46 @@
-//! placeholder
+//! MAVLink side of the USV autopilot: links, framing and the ground-station
+//! microservices (heartbeat, parameters, commands, missions, telemetry).
+//!
+//! - [`codec`]: a frame decoder that resynchronises and counts what it drops
+//!   (CRC errors, unknown ids, truncated frames, garbage), MAVLink 1 and 2 in,
+//!   MAVLink 2 out.
+//! - [`link`]: endpoints `udpout:`, `udpin:`, `tcpin:`, `tcpout:`; `tcpin`
+//!   accepts any number of clients (the mavlink crate's accepts one).
+//! - [`gcs`]: the protocol state machine ([`gcs::Service`], synchronous and
+//!   clock-free, so tests and the fuzzer drive it directly) and
+//!   [`gcs::GcsServer`], the tokio task that runs it over the links.
+//!
+//! The bridge reaches the vehicle only through
+//! [`autopilot::vehicle::VehicleHandle`].
+
+pub mod board;
+pub mod codec;
+// Legacy messages (SET_MODE, MISSION_REQUEST, MISSION_ITEM, REQUEST_DATA_STREAM)
+// are deprecated in the dialect but still sent by MAVProxy and pymavlink.
+#[allow(deprecated)]
+pub mod gcs;
+pub mod link;
+
+use thiserror::Error;
+
+/// Errors of the bridge's set-up (run-time receive errors are counted, not returned).
+#[derive(Debug, Error)]
+pub enum BridgeError {
+    /// An endpoint string did not parse.
+    #[error("endpoint {endpoint:?}: {reason}")]
+    Endpoint {
+        /// The string given.
+        endpoint: String,
+        /// What is wrong, and the accepted forms.
+        reason: String,
+    },
+    /// A socket could not be opened.
+    #[error("endpoint {endpoint}: {source}")]
+    Io {
+        /// The endpoint.
+        endpoint: String,
+        /// The OS error.
+        #[source]
+        source: std::io::Error,
+    },
+}

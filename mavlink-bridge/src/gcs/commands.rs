@@ -1,0 +1,333 @@
+//! COMMAND_LONG / COMMAND_INT: every command is answered with COMMAND_ACK.
+
+use autopilot::vehicle::{FORCE_ARM_MAGIC, GeoPoint, Mode, Severity, VehicleError};
+use mavlink::MessageData;
+use mavlink::dialects::common::{
+    COMMAND_ACK_DATA, MavMessage, MavModeFlag, REQUEST_DATA_STREAM_DATA, SET_MODE_DATA,
+    SET_POSITION_TARGET_GLOBAL_INT_DATA,
+};
+
+use super::raw::{RawCommand, command_ack_payload};
+use super::{Out, Payload, Service, statustext};
+use crate::codec::RawFrame;
+use crate::link::PeerId;
+
+/// MAV_CMD numbers handled here.
+pub mod id {
+    /// MAV_CMD_NAV_RETURN_TO_LAUNCH.
+    pub const NAV_RETURN_TO_LAUNCH: u16 = 20;
+    /// MAV_CMD_DO_SET_MODE.
+    pub const DO_SET_MODE: u16 = 176;
+    /// MAV_CMD_DO_CHANGE_SPEED.
+    pub const DO_CHANGE_SPEED: u16 = 178;
+    /// MAV_CMD_DO_SET_HOME.
+    pub const DO_SET_HOME: u16 = 179;
+    /// MAV_CMD_DO_REPOSITION.
+    pub const DO_REPOSITION: u16 = 192;
+    /// MAV_CMD_DO_SET_MISSION_CURRENT.
+    pub const DO_SET_MISSION_CURRENT: u16 = 224;
+    /// MAV_CMD_MISSION_START.
+    pub const MISSION_START: u16 = 300;
+    /// MAV_CMD_COMPONENT_ARM_DISARM.
+    pub const COMPONENT_ARM_DISARM: u16 = 400;
+    /// MAV_CMD_GET_HOME_POSITION.
+    pub const GET_HOME_POSITION: u16 = 410;
+    /// MAV_CMD_GET_MESSAGE_INTERVAL.
+    pub const GET_MESSAGE_INTERVAL: u16 = 510;
+    /// MAV_CMD_SET_MESSAGE_INTERVAL.
+    pub const SET_MESSAGE_INTERVAL: u16 = 511;
+    /// MAV_CMD_REQUEST_MESSAGE.
+    pub const REQUEST_MESSAGE: u16 = 512;
+    /// MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES.
+    pub const REQUEST_AUTOPILOT_CAPABILITIES: u16 = 520;
+}
+
+/// MAV_RESULT values.
+pub mod result {
+    /// MAV_RESULT_ACCEPTED.
+    pub const ACCEPTED: u8 = 0;
+    /// MAV_RESULT_TEMPORARILY_REJECTED.
+    pub const TEMPORARILY_REJECTED: u8 = 1;
+    /// MAV_RESULT_DENIED.
+    pub const DENIED: u8 = 2;
+    /// MAV_RESULT_UNSUPPORTED.
+    pub const UNSUPPORTED: u8 = 3;
+}
+
+/// DO_REPOSITION param2 bit: switch to GUIDED.
+const MAV_DO_REPOSITION_FLAGS_CHANGE_MODE: u32 = 1;
+
+fn result_of(e: &VehicleError) -> u8 {
+    match e {
+        VehicleError::NotNow(_) => result::TEMPORARILY_REJECTED,
+        VehicleError::PreArm(_) | VehicleError::Denied(_) | VehicleError::Mission(_) => {
+            result::DENIED
+        }
+    }
+}
+
+impl Service {
+    fn ack(&self, peer: PeerId, frame: &RawFrame, command: u16, res: u8) -> Out {
+        Out {
+            dest: super::Dest::Peer(peer),
+            payload: Payload::Raw {
+                id: COMMAND_ACK_DATA::ID,
+                extra_crc: COMMAND_ACK_DATA::EXTRA_CRC,
+                payload: command_ack_payload(command, res, frame.system_id, frame.component_id),
+            },
+        }
+    }
+
+    /// Announces a refusal the vehicle did not announce itself.
+    fn refuse_text(&self, now_s: f64, text: &str) {
+        self.vehicle.lock().announce(now_s, Severity::Error, text);
+    }
+
+    pub(super) fn handle_command(
+        &mut self,
+        now_s: f64,
+        peer: PeerId,
+        frame: &RawFrame,
+        c: &RawCommand,
+    ) -> Vec<Out> {
+        let mut out = Vec::new();
+        let p = c.params;
+        let res: Result<(), VehicleError> = match c.command {
+            id::COMPONENT_ARM_DISARM => {
+                let force = (p[1] - FORCE_ARM_MAGIC).abs() < 0.5;
+                let mut v = self.vehicle.lock();
+                if p[0] >= 0.5 {
+                    v.arm(now_s, force)
+                } else {
+                    v.disarm(now_s, force)
+                }
+            }
+            id::DO_SET_MODE => {
+                let base = p[0].max(0.0) as u32;
+                let custom = p[1].max(0.0) as u32;
+                if base & MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits() as u32 == 0 {
+                    Err(VehicleError::Denied(format!(
+                        "DO_SET_MODE: base mode {base} without CUSTOM_MODE_ENABLED"
+                    )))
+                } else {
+                    self.set_custom_mode(now_s, custom)
+                }
+            }
+            id::MISSION_START => {
+                let first = (p[0] >= 0.5).then(|| p[0] as u16);
+                self.vehicle.lock().start_mission(now_s, first)
+            }
+            id::NAV_RETURN_TO_LAUNCH => self.vehicle.lock().set_mode(now_s, Mode::Rtl),
+            id::DO_SET_HOME => {
+                let home = if p[0] >= 0.5 {
+                    None
+                } else {
+                    let (lat, lon) = c.lat_lon_deg();
+                    Some(GeoPoint {
+                        lat_deg: lat,
+                        lon_deg: lon,
+                        ..Default::default()
+                    })
+                };
+                let r = self.vehicle.lock().set_home(now_s, home);
+                if r.is_ok() {
+                    out.extend(
+                        self.stream_message(
+                            now_s,
+                            mavlink::dialects::common::HOME_POSITION_DATA::ID,
+                        )
+                        .into_iter()
+                        .map(Out::all),
+                    );
+                }
+                r
+            }
+            id::DO_CHANGE_SPEED => self.vehicle.lock().change_speed(now_s, f64::from(p[1])),
+            id::DO_REPOSITION => {
+                let (lat, lon) = c.lat_lon_deg();
+                let flags = if p[1].is_finite() {
+                    p[1].max(0.0) as u32
+                } else {
+                    0
+                };
+                let mut v = self.vehicle.lock();
+                let r = v.guided_goto(
+                    now_s,
+                    GeoPoint {
+                        lat_deg: lat,
+                        lon_deg: lon,
+                        ..Default::default()
+                    },
+                    flags & MAV_DO_REPOSITION_FLAGS_CHANGE_MODE != 0,
+                );
+                if r.is_ok() && p[0].is_finite() && p[0] > 0.0 {
+                    let _ = v.change_speed(now_s, f64::from(p[0]));
+                }
+                r
+            }
+            id::DO_SET_MISSION_CURRENT => {
+                let r = self.vehicle.lock().set_current(now_s, p[0].max(0.0) as u16);
+                if r.is_ok() {
+                    out.extend(
+                        self.stream_message(
+                            now_s,
+                            mavlink::dialects::common::MISSION_CURRENT_DATA::ID,
+                        )
+                        .into_iter()
+                        .map(Out::all),
+                    );
+                }
+                r
+            }
+            id::GET_HOME_POSITION => {
+                out.extend(
+                    self.stream_message(now_s, mavlink::dialects::common::HOME_POSITION_DATA::ID)
+                        .into_iter()
+                        .map(|m| Out::to(peer, m)),
+                );
+                Ok(())
+            }
+            id::REQUEST_AUTOPILOT_CAPABILITIES => {
+                out.push(Out::to(peer, self.autopilot_version()));
+                Ok(())
+            }
+            id::REQUEST_MESSAGE => {
+                let msg_id = p[0].max(0.0) as u32;
+                let msgs = self.requested_message(now_s, msg_id, p[1]);
+                if msgs.is_empty() {
+                    out.insert(0, self.ack(peer, frame, c.command, result::UNSUPPORTED));
+                    self.refuse_text(
+                        now_s,
+                        &format!("REQUEST_MESSAGE: message {msg_id} not available"),
+                    );
+                    return out;
+                }
+                // ACK first, then the message, as the protocol asks.
+                out.push(self.ack(peer, frame, c.command, result::ACCEPTED));
+                out.extend(msgs.into_iter().map(|m| Out::to(peer, m)));
+                return out;
+            }
+            id::SET_MESSAGE_INTERVAL => {
+                let msg_id = p[0].max(0.0) as u32;
+                match self.streams.set_interval(now_s, msg_id, p[1]) {
+                    Ok(()) => Ok(()),
+                    Err(reason) => Err(VehicleError::Denied(format!(
+                        "SET_MESSAGE_INTERVAL: {reason}"
+                    ))),
+                }
+            }
+            id::GET_MESSAGE_INTERVAL => {
+                let msg_id = p[0].max(0.0) as u32;
+                out.push(Out::to(peer, self.streams.message_interval(msg_id)));
+                Ok(())
+            }
+            other => {
+                self.stats.unsupported_commands += 1;
+                tracing::debug!("unsupported command {other}");
+                return vec![self.ack(peer, frame, other, result::UNSUPPORTED)];
+            }
+        };
+        let code = match &res {
+            Ok(()) => result::ACCEPTED,
+            Err(e) => {
+                // Vehicle methods announce their own refusals; the ones made
+                // here (or silent in the vehicle) are announced now.
+                if !matches!(e, VehicleError::PreArm(_)) {
+                    self.refuse_text(now_s, &e.to_string());
+                }
+                result_of(e)
+            }
+        };
+        out.insert(0, self.ack(peer, frame, c.command, code));
+        out
+    }
+
+    fn set_custom_mode(&mut self, now_s: f64, custom: u32) -> Result<(), VehicleError> {
+        match Mode::from_custom_mode(custom) {
+            Some(m) => self.vehicle.lock().set_mode(now_s, m),
+            None => Err(VehicleError::Denied(format!("mode {custom} not available"))),
+        }
+    }
+
+    /// SET_MODE (legacy; pymavlink's `set_mode` sends it): no ACK exists, the
+    /// next HEARTBEAT shows the result; refusals go out as STATUSTEXT.
+    pub(super) fn set_mode_msg(
+        &mut self,
+        now_s: f64,
+        _peer: PeerId,
+        m: &SET_MODE_DATA,
+    ) -> Vec<Out> {
+        if !m
+            .base_mode
+            .contains(MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
+        {
+            self.refuse_text(now_s, "SET_MODE without CUSTOM_MODE_ENABLED");
+            return Vec::new();
+        }
+        if let Err(e) = self.set_custom_mode(now_s, m.custom_mode)
+            && matches!(e, VehicleError::Denied(_))
+        {
+            self.refuse_text(now_s, &e.to_string());
+        }
+        // Answer with a heartbeat so the client sees the mode at once.
+        vec![Out::all(self.heartbeat())]
+    }
+
+    /// SET_POSITION_TARGET_GLOBAL_INT in GUIDED: go to lat/lon.
+    pub(super) fn position_target(
+        &mut self,
+        now_s: f64,
+        _peer: PeerId,
+        m: &SET_POSITION_TARGET_GLOBAL_INT_DATA,
+    ) -> Vec<Out> {
+        // type_mask bits 0, 1: ignore x, y.
+        if m.type_mask.bits() & 0b11 != 0 {
+            self.refuse_text(now_s, "position target without a position ignored");
+            return Vec::new();
+        }
+        let target = GeoPoint {
+            lat_deg: f64::from(m.lat_int) * 1e-7,
+            lon_deg: f64::from(m.lon_int) * 1e-7,
+            ..Default::default()
+        };
+        let r = self.vehicle.lock().guided_goto(now_s, target, false);
+        if let Err(e) = r {
+            self.refuse_text(now_s, &format!("position target refused: {e}"));
+        }
+        Vec::new()
+    }
+
+    /// REQUEST_DATA_STREAM (legacy, MAVProxy still sends it): rates per group.
+    pub(super) fn request_data_stream(
+        &mut self,
+        now_s: f64,
+        m: &REQUEST_DATA_STREAM_DATA,
+    ) -> Vec<Out> {
+        self.streams.request_data_stream(
+            now_s,
+            m.req_stream_id as u8,
+            m.req_message_rate,
+            m.start_stop != 0,
+        );
+        Vec::new()
+    }
+
+    /// Messages REQUEST_MESSAGE can ask for; empty when not available.
+    fn requested_message(&mut self, now_s: f64, msg_id: u32, param2: f32) -> Vec<MavMessage> {
+        use mavlink::dialects::common::{AUTOPILOT_VERSION_DATA, AVAILABLE_MODES_DATA};
+        match msg_id {
+            AUTOPILOT_VERSION_DATA::ID => vec![self.autopilot_version()],
+            AVAILABLE_MODES_DATA::ID => self.available_modes(param2),
+            _ => self.stream_message(now_s, msg_id),
+        }
+    }
+
+    /// STATUSTEXT frames for a text, to every peer (used by the server for
+    /// link-level notices).
+    pub fn notice(text: &str) -> Vec<Out> {
+        statustext(Severity::Notice, text)
+            .into_iter()
+            .map(Out::all)
+            .collect()
+    }
+}

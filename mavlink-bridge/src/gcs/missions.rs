@@ -1,0 +1,445 @@
+//! Mission protocol (MISSION and FENCE types; RALLY downloads as empty).
+//!
+//! Upload: MISSION_COUNT -> MISSION_REQUEST_INT(0..n) -> MISSION_ITEM_INT ...
+//! -> MISSION_ACK. Items are collected aside and handed to the vehicle only
+//! when all have arrived and passed the checks, so an interrupted or refused
+//! upload leaves the current mission untouched. A missing item is
+//! re-requested after `mission_item_timeout_s`, up to `mission_retries`
+//! times, then the upload is cancelled (MISSION_ACK OPERATION_CANCELLED).
+//! Download: MISSION_REQUEST_LIST -> MISSION_COUNT, then each
+//! MISSION_REQUEST_INT (or the legacy MISSION_REQUEST, answered with
+//! MISSION_ITEM as ArduPilot does) is answered with the item.
+
+use autopilot::vehicle::{MissionError, MissionItem, MissionType, mission::MAX_ITEMS};
+use mavlink::MessageData;
+use mavlink::dialects::common::{
+    MISSION_ACK_DATA, MISSION_COUNT_DATA, MISSION_CURRENT_DATA, MISSION_ITEM_DATA,
+    MISSION_ITEM_INT_DATA, MISSION_REQUEST_INT_DATA, MavCmd, MavFrame, MavMessage,
+    MavMissionResult, MavMissionType,
+};
+use num_traits::FromPrimitive;
+
+use super::raw::RawMissionItem;
+use super::{Out, Service};
+use crate::codec::RawFrame;
+use crate::link::PeerId;
+
+/// An upload in progress.
+#[derive(Clone, Debug)]
+pub(super) struct Upload {
+    mission_type: MissionType,
+    count: u16,
+    items: Vec<MissionItem>,
+    target_system: u8,
+    target_component: u8,
+    last_request_s: f64,
+    retries: u32,
+}
+
+fn mav_type(t: MissionType) -> MavMissionType {
+    match t {
+        MissionType::Mission => MavMissionType::MAV_MISSION_TYPE_MISSION,
+        MissionType::Fence => MavMissionType::MAV_MISSION_TYPE_FENCE,
+        MissionType::Rally => MavMissionType::MAV_MISSION_TYPE_RALLY,
+    }
+}
+
+/// MAV_MISSION_RESULT for a refusal.
+pub fn mission_result(e: &MissionError) -> MavMissionResult {
+    use MavMissionResult as R;
+    match e {
+        MissionError::UnsupportedCommand { .. } => R::MAV_MISSION_UNSUPPORTED,
+        MissionError::UnsupportedFrame { .. } => R::MAV_MISSION_UNSUPPORTED_FRAME,
+        MissionError::InvalidParam { param, .. } => match param {
+            1 => R::MAV_MISSION_INVALID_PARAM1,
+            2 => R::MAV_MISSION_INVALID_PARAM2,
+            3 => R::MAV_MISSION_INVALID_PARAM3,
+            4 => R::MAV_MISSION_INVALID_PARAM4,
+            5 => R::MAV_MISSION_INVALID_PARAM5_X,
+            6 => R::MAV_MISSION_INVALID_PARAM6_Y,
+            _ => R::MAV_MISSION_INVALID_PARAM7,
+        },
+        MissionError::NoSpace { .. } => R::MAV_MISSION_NO_SPACE,
+        MissionError::InvalidSequence { .. } => R::MAV_MISSION_INVALID_SEQUENCE,
+        MissionError::Invalid(_) => R::MAV_MISSION_INVALID,
+    }
+}
+
+impl Service {
+    fn mission_ack(
+        &self,
+        peer: PeerId,
+        ts: u8,
+        tc: u8,
+        t: MavMissionType,
+        r: MavMissionResult,
+    ) -> Out {
+        Out::to(
+            peer,
+            MavMessage::MISSION_ACK(MISSION_ACK_DATA {
+                target_system: ts,
+                target_component: tc,
+                mavtype: r,
+                mission_type: t,
+                opaque_id: self.vehicle.lock().mission_version(),
+            }),
+        )
+    }
+
+    fn request_item(&self, peer: PeerId, up: &Upload, seq: u16) -> Out {
+        Out::to(
+            peer,
+            MavMessage::MISSION_REQUEST_INT(MISSION_REQUEST_INT_DATA {
+                seq,
+                target_system: up.target_system,
+                target_component: up.target_component,
+                mission_type: mav_type(up.mission_type),
+            }),
+        )
+    }
+
+    pub(super) fn mission_count(
+        &mut self,
+        now_s: f64,
+        peer: PeerId,
+        f: &RawFrame,
+        m: &MISSION_COUNT_DATA,
+    ) -> Vec<Out> {
+        let (ts, tc) = (f.system_id, f.component_id);
+        let Some(mt) = MissionType::from_mav(m.mission_type as u8) else {
+            return vec![self.mission_ack(
+                peer,
+                ts,
+                tc,
+                m.mission_type,
+                MavMissionResult::MAV_MISSION_UNSUPPORTED,
+            )];
+        };
+        // A new count replaces any upload in progress from this peer.
+        self.uploads.remove(&peer);
+        if usize::from(m.count) > MAX_ITEMS {
+            self.vehicle.lock().announce(
+                now_s,
+                autopilot::vehicle::Severity::Error,
+                format!(
+                    "Mission upload refused: {} items, limit {MAX_ITEMS}",
+                    m.count
+                ),
+            );
+            return vec![self.mission_ack(
+                peer,
+                ts,
+                tc,
+                m.mission_type,
+                MavMissionResult::MAV_MISSION_NO_SPACE,
+            )];
+        }
+        if mt == MissionType::Rally && m.count > 0 {
+            return vec![self.mission_ack(
+                peer,
+                ts,
+                tc,
+                m.mission_type,
+                MavMissionResult::MAV_MISSION_UNSUPPORTED,
+            )];
+        }
+        if m.count == 0 {
+            let r = self.vehicle.lock().replace_mission(now_s, mt, Vec::new());
+            let code = r
+                .as_ref()
+                .map_or_else(mission_result, |_| MavMissionResult::MAV_MISSION_ACCEPTED);
+            return vec![self.mission_ack(peer, ts, tc, m.mission_type, code)];
+        }
+        let up = Upload {
+            mission_type: mt,
+            count: m.count,
+            items: Vec::with_capacity(usize::from(m.count)),
+            target_system: ts,
+            target_component: tc,
+            last_request_s: now_s,
+            retries: 0,
+        };
+        let out = vec![self.request_item(peer, &up, 0)];
+        self.uploads.insert(peer, up);
+        out
+    }
+
+    pub(super) fn handle_mission_item(
+        &mut self,
+        now_s: f64,
+        peer: PeerId,
+        f: &RawFrame,
+        it: &RawMissionItem,
+    ) -> Vec<Out> {
+        let (ts, tc) = (f.system_id, f.component_id);
+        let Some(mut up) = self.uploads.remove(&peer) else {
+            // Not uploading: ArduPilot answers a stray item with an error ACK.
+            return vec![
+                self.mission_ack(
+                    peer,
+                    ts,
+                    tc,
+                    MavMissionType::from_u8(it.mission_type)
+                        .unwrap_or(MavMissionType::MAV_MISSION_TYPE_MISSION),
+                    MavMissionResult::MAV_MISSION_ERROR,
+                ),
+            ];
+        };
+        let expected = up.items.len() as u16;
+        let mt_wire = mav_type(up.mission_type);
+        if it.seq != expected {
+            // Duplicate or out of order: ask again for the one we need.
+            let out = vec![self.request_item(peer, &up, expected)];
+            up.last_request_s = now_s;
+            self.uploads.insert(peer, up);
+            return out;
+        }
+        let check = self
+            .vehicle
+            .lock()
+            .check_mission_item(it.seq, &it.item, up.mission_type);
+        if let Err(e) = check {
+            self.vehicle.lock().announce(
+                now_s,
+                autopilot::vehicle::Severity::Error,
+                format!("Mission upload refused: {e}"),
+            );
+            return vec![self.mission_ack(peer, ts, tc, mt_wire, mission_result(&e))];
+        }
+        up.items.push(it.item);
+        up.retries = 0;
+        up.last_request_s = now_s;
+        if up.items.len() < usize::from(up.count) {
+            let out = vec![self.request_item(peer, &up, up.items.len() as u16)];
+            self.uploads.insert(peer, up);
+            return out;
+        }
+        let r = self
+            .vehicle
+            .lock()
+            .replace_mission(now_s, up.mission_type, up.items);
+        match r {
+            Ok(()) => vec![self.mission_ack(
+                peer,
+                ts,
+                tc,
+                mt_wire,
+                MavMissionResult::MAV_MISSION_ACCEPTED,
+            )],
+            Err(e) => {
+                self.vehicle.lock().announce(
+                    now_s,
+                    autopilot::vehicle::Severity::Error,
+                    format!("Mission upload refused: {e}"),
+                );
+                vec![self.mission_ack(peer, ts, tc, mt_wire, mission_result(&e))]
+            }
+        }
+    }
+
+    pub(super) fn upload_timeouts(&mut self, now_s: f64, out: &mut Vec<Out>) {
+        let timeout = self.config.mission_item_timeout_s;
+        let max = self.config.mission_retries;
+        let peers: Vec<PeerId> = self
+            .uploads
+            .iter()
+            .filter(|(_, u)| now_s - u.last_request_s >= timeout)
+            .map(|(p, _)| *p)
+            .collect();
+        for peer in peers {
+            let Some(mut up) = self.uploads.remove(&peer) else {
+                continue;
+            };
+            if up.retries >= max {
+                self.vehicle.lock().announce(
+                    now_s,
+                    autopilot::vehicle::Severity::Warning,
+                    format!(
+                        "Mission upload timed out at item {} of {}; mission unchanged",
+                        up.items.len(),
+                        up.count
+                    ),
+                );
+                out.push(self.mission_ack(
+                    peer,
+                    up.target_system,
+                    up.target_component,
+                    mav_type(up.mission_type),
+                    MavMissionResult::MAV_MISSION_OPERATION_CANCELLED,
+                ));
+                continue;
+            }
+            up.retries += 1;
+            up.last_request_s = now_s;
+            out.push(self.request_item(peer, &up, up.items.len() as u16));
+            self.uploads.insert(peer, up);
+        }
+    }
+
+    pub(super) fn mission_request_list(
+        &mut self,
+        peer: PeerId,
+        f: &RawFrame,
+        mission_type: u8,
+    ) -> Vec<Out> {
+        let (ts, tc) = (f.system_id, f.component_id);
+        let Some(mt) = MissionType::from_mav(mission_type) else {
+            let t = MavMissionType::from_u8(mission_type)
+                .unwrap_or(MavMissionType::MAV_MISSION_TYPE_ALL);
+            return vec![self.mission_ack(
+                peer,
+                ts,
+                tc,
+                t,
+                MavMissionResult::MAV_MISSION_UNSUPPORTED,
+            )];
+        };
+        let v = self.vehicle.lock();
+        let count = v.mission(mt).len() as u16;
+        let opaque_id = v.mission_version();
+        drop(v);
+        vec![Out::to(
+            peer,
+            MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
+                count,
+                target_system: ts,
+                target_component: tc,
+                mission_type: mav_type(mt),
+                opaque_id,
+            }),
+        )]
+    }
+
+    pub(super) fn mission_request(
+        &mut self,
+        peer: PeerId,
+        f: &RawFrame,
+        seq: u16,
+        mission_type: u8,
+        int: bool,
+    ) -> Vec<Out> {
+        let (ts, tc) = (f.system_id, f.component_id);
+        let Some(mt) = MissionType::from_mav(mission_type) else {
+            let t = MavMissionType::from_u8(mission_type)
+                .unwrap_or(MavMissionType::MAV_MISSION_TYPE_ALL);
+            return vec![self.mission_ack(
+                peer,
+                ts,
+                tc,
+                t,
+                MavMissionResult::MAV_MISSION_UNSUPPORTED,
+            )];
+        };
+        let item = self
+            .vehicle
+            .lock()
+            .mission(mt)
+            .get(usize::from(seq))
+            .copied();
+        let Some(it) = item else {
+            return vec![self.mission_ack(
+                peer,
+                ts,
+                tc,
+                mav_type(mt),
+                MavMissionResult::MAV_MISSION_INVALID_SEQUENCE,
+            )];
+        };
+        let current = u8::from(
+            mt == MissionType::Mission && self.vehicle.lock().mission_progress().current_seq == seq,
+        );
+        // Stored items passed the checks, so command and frame are known values.
+        let command = MavCmd::from_u16(it.command).unwrap_or(MavCmd::MAV_CMD_NAV_WAYPOINT);
+        let frame = MavFrame::from_u8(it.frame).unwrap_or(MavFrame::MAV_FRAME_GLOBAL);
+        let msg = if int {
+            MavMessage::MISSION_ITEM_INT(MISSION_ITEM_INT_DATA {
+                param1: it.params[0],
+                param2: it.params[1],
+                param3: it.params[2],
+                param4: it.params[3],
+                x: it.x,
+                y: it.y,
+                z: it.z,
+                seq,
+                command,
+                target_system: ts,
+                target_component: tc,
+                frame,
+                current,
+                autocontinue: u8::from(it.autocontinue),
+                mission_type: mav_type(mt),
+            })
+        } else {
+            MavMessage::MISSION_ITEM(MISSION_ITEM_DATA {
+                param1: it.params[0],
+                param2: it.params[1],
+                param3: it.params[2],
+                param4: it.params[3],
+                x: it.lat_deg() as f32,
+                y: it.lon_deg() as f32,
+                z: it.z,
+                seq,
+                command,
+                target_system: ts,
+                target_component: tc,
+                frame,
+                current,
+                autocontinue: u8::from(it.autocontinue),
+                mission_type: mav_type(mt),
+            })
+        };
+        vec![Out::to(peer, msg)]
+    }
+
+    pub(super) fn mission_clear(
+        &mut self,
+        now_s: f64,
+        peer: PeerId,
+        f: &RawFrame,
+        mission_type: u8,
+    ) -> Vec<Out> {
+        let (ts, tc) = (f.system_id, f.component_id);
+        let types: Vec<MissionType> = if mission_type == 255 {
+            vec![MissionType::Mission, MissionType::Fence, MissionType::Rally]
+        } else if let Some(t) = MissionType::from_mav(mission_type) {
+            vec![t]
+        } else {
+            let t = MavMissionType::from_u8(mission_type)
+                .unwrap_or(MavMissionType::MAV_MISSION_TYPE_ALL);
+            return vec![self.mission_ack(
+                peer,
+                ts,
+                tc,
+                t,
+                MavMissionResult::MAV_MISSION_UNSUPPORTED,
+            )];
+        };
+        let mut v = self.vehicle.lock();
+        for t in types {
+            v.clear_mission(now_s, t);
+        }
+        drop(v);
+        let t =
+            MavMissionType::from_u8(mission_type).unwrap_or(MavMissionType::MAV_MISSION_TYPE_ALL);
+        vec![self.mission_ack(peer, ts, tc, t, MavMissionResult::MAV_MISSION_ACCEPTED)]
+    }
+
+    pub(super) fn mission_set_current(&mut self, now_s: f64, _peer: PeerId, seq: u16) -> Vec<Out> {
+        let r = self.vehicle.lock().set_current(now_s, seq);
+        match r {
+            Ok(()) => self
+                .stream_message(now_s, MISSION_CURRENT_DATA::ID)
+                .into_iter()
+                .map(Out::all)
+                .collect(),
+            Err(e) => {
+                self.vehicle.lock().announce(
+                    now_s,
+                    autopilot::vehicle::Severity::Error,
+                    format!("MISSION_SET_CURRENT refused: {e}"),
+                );
+                Vec::new()
+            }
+        }
+    }
+}

@@ -1,0 +1,341 @@
+//! Ground-station microservices.
+//!
+//! [`Service`] is the protocol state machine: synchronous, no sockets, no
+//! clock (every call takes `now_s`, the vehicle clock in seconds). It turns
+//! each received frame into replies ([`Out`]) and, on [`Service::tick`],
+//! emits heartbeats, telemetry streams, events and mission-upload retries.
+//! [`GcsServer`] runs it in a tokio task over the [`crate::link`] links.
+//!
+//! Conventions (ArduPilot-compatible where a client would notice):
+//! system 1, component 1; messages addressed to target component 0 or 1 of
+//! system 0 or 1 are ours; replies are MAVLink 2 even to MAVLink 1 senders.
+//! Parameters are REAL32 with C-cast encoding (AUTOPILOT_VERSION advertises
+//! MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST; for REAL32 both encodings
+//! are the same bytes). Stream rates are global (one SET_MESSAGE_INTERVAL
+//! applies to every link), not per link as in ArduPilot.
+
+mod commands;
+mod missions;
+mod params;
+pub mod raw;
+mod server;
+mod telemetry;
+
+use std::collections::HashMap;
+
+use autopilot::vehicle::VehicleHandle;
+use mavlink::dialects::common::{MavMessage, MavSeverity, STATUSTEXT_DATA};
+use serde::Serialize;
+
+use crate::codec::RawFrame;
+use crate::link::PeerId;
+
+pub use server::{Clock, GcsConfig, GcsServer};
+pub use telemetry::default_intervals;
+
+/// Our MAVLink system id.
+pub const SYSTEM_ID: u8 = 1;
+/// Our component id (MAV_COMP_ID_AUTOPILOT1).
+pub const COMPONENT_ID: u8 = 1;
+
+/// Where a reply goes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Dest {
+    /// The peer that sent the request.
+    Peer(PeerId),
+    /// Every connected peer.
+    All,
+}
+
+/// An outgoing message.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Payload {
+    /// A typed message (boxed: the largest is 280 bytes).
+    Msg(Box<MavMessage>),
+    /// A hand-built payload (COMMAND_ACK echoing an unknown command).
+    Raw {
+        /// Message id.
+        id: u32,
+        /// Its CRC extra.
+        extra_crc: u8,
+        /// Payload bytes.
+        payload: Vec<u8>,
+    },
+}
+
+/// One reply or stream message.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Out {
+    /// Destination.
+    pub dest: Dest,
+    /// Content.
+    pub payload: Payload,
+}
+
+impl Out {
+    fn to(peer: PeerId, msg: MavMessage) -> Out {
+        Out {
+            dest: Dest::Peer(peer),
+            payload: Payload::Msg(Box::new(msg)),
+        }
+    }
+    fn all(msg: MavMessage) -> Out {
+        Out {
+            dest: Dest::All,
+            payload: Payload::Msg(Box::new(msg)),
+        }
+    }
+
+    /// The typed message, if this is one.
+    pub fn msg(&self) -> Option<&MavMessage> {
+        match &self.payload {
+            Payload::Msg(m) => Some(m),
+            Payload::Raw { .. } => None,
+        }
+    }
+}
+
+/// Timing of the protocols.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ServiceConfig {
+    /// Mission upload: time to wait for an item before re-requesting it, s
+    /// (the mission protocol's default is 1.5 s).
+    pub mission_item_timeout_s: f64,
+    /// Mission upload: re-requests before the upload is cancelled.
+    pub mission_retries: u32,
+    /// Flight software version in AUTOPILOT_VERSION (major << 24 | minor << 16 | patch << 8).
+    pub flight_sw_version: u32,
+}
+
+impl Default for ServiceConfig {
+    fn default() -> Self {
+        Self {
+            mission_item_timeout_s: 1.5,
+            mission_retries: 5,
+            flight_sw_version: 0x0001_0000,
+        }
+    }
+}
+
+/// Counters of what the service saw (the codec counts framing errors).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+pub struct ServiceStats {
+    /// Frames handled.
+    pub frames: u64,
+    /// Frames whose payload did not parse (e.g. unknown enum values).
+    pub parse_errors: u64,
+    /// Frames addressed to another system or component (ignored).
+    pub not_for_us: u64,
+    /// Commands received.
+    pub commands: u64,
+    /// Commands answered UNSUPPORTED.
+    pub unsupported_commands: u64,
+    /// GCS heartbeats received.
+    pub gcs_heartbeats: u64,
+}
+
+/// The ground-station protocol state machine.
+#[derive(Debug)]
+pub struct Service {
+    config: ServiceConfig,
+    vehicle: VehicleHandle,
+    uploads: HashMap<PeerId, missions::Upload>,
+    streams: telemetry::Streams,
+    event_cursor: u64,
+    boot_s: f64,
+    stats: ServiceStats,
+}
+
+impl Service {
+    /// A service for `vehicle`; `now_s` is the boot time (time_boot_ms = 0).
+    pub fn new(vehicle: VehicleHandle, config: ServiceConfig, now_s: f64) -> Self {
+        let event_cursor = vehicle.lock().latest_event_seq();
+        Self {
+            config,
+            vehicle,
+            uploads: HashMap::new(),
+            streams: telemetry::Streams::new(now_s),
+            event_cursor,
+            boot_s: now_s,
+            stats: ServiceStats::default(),
+        }
+    }
+
+    /// Counters.
+    pub fn stats(&self) -> ServiceStats {
+        self.stats
+    }
+
+    /// The vehicle handle.
+    pub fn vehicle(&self) -> &VehicleHandle {
+        &self.vehicle
+    }
+
+    /// Forgets a disconnected peer (and its unfinished upload).
+    pub fn peer_disconnected(&mut self, peer: PeerId) {
+        self.uploads.remove(&peer);
+    }
+
+    fn time_boot_ms(&self, now_s: f64) -> u32 {
+        ((now_s - self.boot_s).max(0.0) * 1000.0) as u32
+    }
+
+    fn for_us(target_system: u8, target_component: u8) -> bool {
+        (target_system == 0 || target_system == SYSTEM_ID)
+            && (target_component == 0 || target_component == COMPONENT_ID)
+    }
+
+    /// Handles one received frame.
+    pub fn handle_frame(&mut self, now_s: f64, peer: PeerId, frame: &RawFrame) -> Vec<Out> {
+        self.stats.frames += 1;
+        if frame.system_id == SYSTEM_ID && frame.component_id == COMPONENT_ID {
+            return Vec::new(); // our own echo (e.g. a looped-back UDP broadcast)
+        }
+        // Messages carrying values the typed parser may refuse: raw first.
+        if let Some(cmd) = raw::RawCommand::decode(frame) {
+            if !Self::for_us(cmd.target_system, cmd.target_component) {
+                self.stats.not_for_us += 1;
+                return Vec::new();
+            }
+            self.stats.commands += 1;
+            return self.handle_command(now_s, peer, frame, &cmd);
+        }
+        if let Some(item) = raw::RawMissionItem::decode(frame) {
+            if !Self::for_us(item.target_system, item.target_component) {
+                self.stats.not_for_us += 1;
+                return Vec::new();
+            }
+            return self.handle_mission_item(now_s, peer, frame, &item);
+        }
+        let msg = match frame.parse() {
+            Ok(m) => m,
+            Err(e) => {
+                self.stats.parse_errors += 1;
+                tracing::debug!("message {} from {}: {e}", frame.message_id, frame.system_id);
+                return Vec::new();
+            }
+        };
+        if let (Some(ts), Some(tc)) = (
+            mavlink::Message::target_system_id(&msg),
+            mavlink::Message::target_component_id(&msg),
+        ) && !Self::for_us(ts, tc)
+        {
+            self.stats.not_for_us += 1;
+            return Vec::new();
+        }
+        if let (Some(ts), None) = (
+            mavlink::Message::target_system_id(&msg),
+            mavlink::Message::target_component_id(&msg),
+        ) && ts != 0
+            && ts != SYSTEM_ID
+        {
+            self.stats.not_for_us += 1;
+            return Vec::new();
+        }
+        match msg {
+            MavMessage::HEARTBEAT(hb) => {
+                if hb.mavtype == mavlink::dialects::common::MavType::MAV_TYPE_GCS {
+                    self.stats.gcs_heartbeats += 1;
+                    self.vehicle.lock().gcs_heartbeat(now_s);
+                }
+                Vec::new()
+            }
+            MavMessage::PARAM_REQUEST_LIST(_) => self.param_list(peer),
+            MavMessage::PARAM_REQUEST_READ(m) => self.param_read(now_s, peer, &m),
+            MavMessage::PARAM_SET(m) => self.param_set(now_s, peer, &m),
+            MavMessage::MISSION_COUNT(m) => self.mission_count(now_s, peer, frame, &m),
+            MavMessage::MISSION_REQUEST_LIST(m) => {
+                self.mission_request_list(peer, frame, m.mission_type as u8)
+            }
+            MavMessage::MISSION_REQUEST_INT(m) => {
+                self.mission_request(peer, frame, m.seq, m.mission_type as u8, true)
+            }
+            MavMessage::MISSION_REQUEST(m) => {
+                self.mission_request(peer, frame, m.seq, m.mission_type as u8, false)
+            }
+            MavMessage::MISSION_CLEAR_ALL(m) => {
+                self.mission_clear(now_s, peer, frame, m.mission_type as u8)
+            }
+            MavMessage::MISSION_SET_CURRENT(m) => self.mission_set_current(now_s, peer, m.seq),
+            MavMessage::MISSION_ACK(_) => Vec::new(), // end of a download: nothing to do
+            MavMessage::SET_MODE(m) => self.set_mode_msg(now_s, peer, &m),
+            MavMessage::SET_POSITION_TARGET_GLOBAL_INT(m) => self.position_target(now_s, peer, &m),
+            MavMessage::REQUEST_DATA_STREAM(m) => self.request_data_stream(now_s, &m),
+            _ => Vec::new(),
+        }
+    }
+
+    /// Periodic work: heartbeat, streams, events, upload timeouts. Call at
+    /// least every 20 ms of `now_s`.
+    pub fn tick(&mut self, now_s: f64) -> Vec<Out> {
+        let mut out = Vec::new();
+        self.drain_events(&mut out);
+        self.upload_timeouts(now_s, &mut out);
+        let due = self.streams.due(now_s);
+        for id in due {
+            out.extend(self.stream_message(now_s, id).into_iter().map(Out::all));
+        }
+        out
+    }
+
+    fn drain_events(&mut self, out: &mut Vec<Out>) {
+        let (events, cursor) = self.vehicle.lock().events_since(self.event_cursor);
+        self.event_cursor = cursor;
+        for e in events {
+            match e.kind {
+                autopilot::vehicle::EventKind::StatusText { severity, text } => {
+                    out.extend(statustext(severity, &text).into_iter().map(Out::all));
+                }
+                autopilot::vehicle::EventKind::MissionItemReached { seq } => {
+                    out.push(Out::all(MavMessage::MISSION_ITEM_REACHED(
+                        mavlink::dialects::common::MISSION_ITEM_REACHED_DATA { seq },
+                    )));
+                }
+            }
+        }
+    }
+}
+
+/// STATUSTEXT frames for `text` (split into 50-character chunks with an id
+/// when longer, as MAVLink 2 allows).
+pub fn statustext(severity: autopilot::vehicle::Severity, text: &str) -> Vec<MavMessage> {
+    use autopilot::vehicle::Severity as S;
+    let sev = match severity {
+        S::Emergency => MavSeverity::MAV_SEVERITY_EMERGENCY,
+        S::Alert => MavSeverity::MAV_SEVERITY_ALERT,
+        S::Critical => MavSeverity::MAV_SEVERITY_CRITICAL,
+        S::Error => MavSeverity::MAV_SEVERITY_ERROR,
+        S::Warning => MavSeverity::MAV_SEVERITY_WARNING,
+        S::Notice => MavSeverity::MAV_SEVERITY_NOTICE,
+        S::Info => MavSeverity::MAV_SEVERITY_INFO,
+        S::Debug => MavSeverity::MAV_SEVERITY_DEBUG,
+    };
+    let bytes = text.as_bytes();
+    static NEXT_ID: std::sync::atomic::AtomicU16 = std::sync::atomic::AtomicU16::new(1);
+    let chunks: Vec<&[u8]> = if bytes.is_empty() {
+        vec![&[][..]]
+    } else {
+        bytes.chunks(50).collect()
+    };
+    let id = if chunks.len() > 1 {
+        NEXT_ID
+            .fetch_add(1, std::sync::atomic::Ordering::Relaxed)
+            .max(1)
+    } else {
+        0
+    };
+    chunks
+        .iter()
+        .enumerate()
+        .map(|(i, c)| {
+            let mut t = [0u8; 50];
+            t[..c.len()].copy_from_slice(c);
+            MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+                severity: sev,
+                text: t.into(),
+                id,
+                chunk_seq: i as u8,
+            })
+        })
+        .collect()
+}

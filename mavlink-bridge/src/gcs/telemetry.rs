@@ -1,0 +1,530 @@
+//! Identity and telemetry: HEARTBEAT, AUTOPILOT_VERSION, AVAILABLE_MODES,
+//! CURRENT_MODE and the periodic streams with their rates.
+
+use std::collections::BTreeMap;
+
+use autopilot::vehicle::{MissionState, Mode, SystemState};
+use mavlink::MessageData;
+use mavlink::dialects::common::*;
+
+use super::Service;
+
+/// Default stream rates: (message id, interval s). HEARTBEAT cannot be
+/// switched off (its interval can be changed).
+pub fn default_intervals() -> Vec<(u32, f64)> {
+    vec![
+        (HEARTBEAT_DATA::ID, 1.0),
+        (SYS_STATUS_DATA::ID, 1.0),
+        (GLOBAL_POSITION_INT_DATA::ID, 0.2),
+        (LOCAL_POSITION_NED_DATA::ID, 0.2),
+        (ATTITUDE_DATA::ID, 0.1),
+        (GPS_RAW_INT_DATA::ID, 0.5),
+        (VFR_HUD_DATA::ID, 0.25),
+        (HOME_POSITION_DATA::ID, 5.0),
+        (MISSION_CURRENT_DATA::ID, 1.0),
+        (ACTUATOR_OUTPUT_STATUS_DATA::ID, 0.5),
+        (NAMED_VALUE_FLOAT_DATA::ID, 0.5),
+        (CURRENT_MODE_DATA::ID, 1.0),
+    ]
+}
+
+/// Messages a stream can carry (REQUEST_MESSAGE and SET_MESSAGE_INTERVAL accept these).
+fn streamable(id: u32) -> bool {
+    default_intervals().iter().any(|(i, _)| *i == id) || id == MISSION_ITEM_REACHED_DATA::ID
+}
+
+/// Stream schedule.
+#[derive(Debug)]
+pub(super) struct Streams {
+    /// Interval per message, s; `None` = disabled.
+    interval_s: BTreeMap<u32, Option<f64>>,
+    next_s: BTreeMap<u32, f64>,
+}
+
+/// Fastest stream rate accepted: 50 Hz.
+const MIN_INTERVAL_S: f64 = 0.02;
+
+impl Streams {
+    pub(super) fn new(now_s: f64) -> Self {
+        let interval_s = default_intervals()
+            .into_iter()
+            .map(|(i, s)| (i, Some(s)))
+            .collect();
+        // HEARTBEAT first at once; the rest staggered over the first 100 ms.
+        let next_s = default_intervals()
+            .into_iter()
+            .enumerate()
+            .map(|(k, (i, _))| (i, now_s + 0.01 * k as f64))
+            .collect();
+        Self { interval_s, next_s }
+    }
+
+    /// Messages due at `now_s`; reschedules them.
+    pub(super) fn due(&mut self, now_s: f64) -> Vec<u32> {
+        let mut due = Vec::new();
+        for (id, iv) in &self.interval_s {
+            let Some(iv) = iv else { continue };
+            let next = self.next_s.entry(*id).or_insert(now_s);
+            if now_s >= *next {
+                due.push(*id);
+                // Keep the phase; skip missed periods after a stall.
+                *next += iv;
+                if *next < now_s {
+                    *next = now_s + iv;
+                }
+            }
+        }
+        due
+    }
+
+    /// SET_MESSAGE_INTERVAL: `interval_us` -1 disables, 0 restores the default.
+    pub(super) fn set_interval(
+        &mut self,
+        now_s: f64,
+        id: u32,
+        interval_us: f32,
+    ) -> Result<(), String> {
+        if !streamable(id) || id == MISSION_ITEM_REACHED_DATA::ID {
+            return Err(format!("message {id} cannot be streamed"));
+        }
+        if !interval_us.is_finite() {
+            return Err(format!("interval {interval_us} us invalid"));
+        }
+        let iv = if interval_us < -0.5 {
+            if id == HEARTBEAT_DATA::ID {
+                return Err("HEARTBEAT cannot be disabled".into());
+            }
+            None
+        } else if interval_us < 0.5 {
+            default_intervals()
+                .iter()
+                .find(|(i, _)| *i == id)
+                .map(|(_, s)| *s)
+        } else {
+            Some((f64::from(interval_us) * 1e-6).max(MIN_INTERVAL_S))
+        };
+        self.interval_s.insert(id, iv);
+        self.next_s.insert(id, now_s);
+        Ok(())
+    }
+
+    /// MESSAGE_INTERVAL for GET_MESSAGE_INTERVAL.
+    pub(super) fn message_interval(&self, id: u32) -> MavMessage {
+        let interval_us = match self.interval_s.get(&id) {
+            Some(Some(s)) => (s * 1e6) as i32,
+            Some(None) => -1,
+            None => 0,
+        };
+        MavMessage::MESSAGE_INTERVAL(MESSAGE_INTERVAL_DATA {
+            interval_us,
+            message_id: id as u16,
+        })
+    }
+
+    /// REQUEST_DATA_STREAM groups (MAV_DATA_STREAM): 0 all, 1 raw sensors,
+    /// 2 extended status, 6 position, 10 extra1, 11 extra2, 12 extra3.
+    pub(super) fn request_data_stream(&mut self, now_s: f64, group: u8, rate_hz: u16, start: bool) {
+        let ids: Vec<u32> = match group {
+            0 => default_intervals()
+                .iter()
+                .map(|(i, _)| *i)
+                .filter(|i| *i != HEARTBEAT_DATA::ID)
+                .collect(),
+            1 => vec![GPS_RAW_INT_DATA::ID],
+            2 => vec![
+                SYS_STATUS_DATA::ID,
+                MISSION_CURRENT_DATA::ID,
+                GPS_RAW_INT_DATA::ID,
+            ],
+            6 => vec![GLOBAL_POSITION_INT_DATA::ID, LOCAL_POSITION_NED_DATA::ID],
+            10 => vec![ATTITUDE_DATA::ID],
+            11 => vec![VFR_HUD_DATA::ID],
+            12 => vec![ACTUATOR_OUTPUT_STATUS_DATA::ID, NAMED_VALUE_FLOAT_DATA::ID],
+            _ => Vec::new(),
+        };
+        for id in ids {
+            let iv = if start && rate_hz > 0 {
+                Some((1.0 / f64::from(rate_hz)).max(MIN_INTERVAL_S))
+            } else {
+                None
+            };
+            self.interval_s.insert(id, iv);
+            self.next_s.insert(id, now_s);
+        }
+    }
+}
+
+fn cd(rad: f64) -> u16 {
+    (rad.rem_euclid(std::f64::consts::TAU).to_degrees() * 100.0).round() as u16 % 36000
+}
+
+fn standard_mode(m: Mode) -> MavStandardMode {
+    match m {
+        Mode::Loiter => MavStandardMode::MAV_STANDARD_MODE_POSITION_HOLD,
+        Mode::Auto => MavStandardMode::MAV_STANDARD_MODE_MISSION,
+        Mode::Rtl => MavStandardMode::MAV_STANDARD_MODE_SAFE_RECOVERY,
+        _ => MavStandardMode::MAV_STANDARD_MODE_NON_STANDARD,
+    }
+}
+
+impl Service {
+    /// Our HEARTBEAT.
+    pub fn heartbeat(&self) -> MavMessage {
+        let st = self.vehicle.lock().status();
+        let mut base = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
+        if st.armed {
+            base |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
+        }
+        if st.mode.is_autonomous() {
+            base |= MavModeFlag::MAV_MODE_FLAG_GUIDED_ENABLED
+                | MavModeFlag::MAV_MODE_FLAG_STABILIZE_ENABLED;
+        }
+        if st.mode == Mode::Auto {
+            base |= MavModeFlag::MAV_MODE_FLAG_AUTO_ENABLED;
+        }
+        if st.mode == Mode::Manual {
+            base |= MavModeFlag::MAV_MODE_FLAG_MANUAL_INPUT_ENABLED;
+        }
+        MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode: st.mode.custom_mode(),
+            mavtype: MavType::MAV_TYPE_SURFACE_BOAT,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_GENERIC,
+            base_mode: base,
+            system_status: match st.system_state {
+                SystemState::Standby => MavState::MAV_STATE_STANDBY,
+                SystemState::Active => MavState::MAV_STATE_ACTIVE,
+                SystemState::Critical => MavState::MAV_STATE_CRITICAL,
+            },
+            mavlink_version: 3,
+        })
+    }
+
+    /// AUTOPILOT_VERSION: MISSION_INT, COMMAND_INT, MAVLINK2,
+    /// PARAM_ENCODE_C_CAST, MISSION_FENCE, SET_POSITION_TARGET_GLOBAL_INT.
+    pub fn autopilot_version(&self) -> MavMessage {
+        MavMessage::AUTOPILOT_VERSION(AUTOPILOT_VERSION_DATA {
+            capabilities: MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_MISSION_INT
+                | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_MAVLINK2
+                | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+                | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
+                | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT,
+            uid: 0x5553_5600_0000_0001,
+            flight_sw_version: self.config.flight_sw_version,
+            middleware_sw_version: 0,
+            os_sw_version: 0,
+            board_version: 0,
+            vendor_id: 0,
+            product_id: 0,
+            flight_custom_version: [0; 8],
+            middleware_custom_version: [0; 8],
+            os_custom_version: [0; 8],
+            uid2: [0; 18],
+        })
+    }
+
+    /// AVAILABLE_MODES: `index` 0 = all modes, else the 1-based index.
+    pub fn available_modes(&self, index: f32) -> Vec<MavMessage> {
+        let n = Mode::ALL.len();
+        let idx = if index.is_finite() {
+            index.max(0.0) as usize
+        } else {
+            0
+        };
+        if idx > n {
+            return Vec::new();
+        }
+        Mode::ALL
+            .iter()
+            .enumerate()
+            .filter(|(i, _)| idx == 0 || *i + 1 == idx)
+            .map(|(i, m)| {
+                let mut name = [0u8; 35];
+                name[..m.name().len()].copy_from_slice(m.name().as_bytes());
+                MavMessage::AVAILABLE_MODES(AVAILABLE_MODES_DATA {
+                    custom_mode: m.custom_mode(),
+                    properties: if *m == Mode::Auto || *m == Mode::Rtl {
+                        MavModeProperty::MAV_MODE_PROPERTY_AUTO_MODE
+                    } else {
+                        MavModeProperty::empty()
+                    },
+                    number_modes: n as u8,
+                    mode_index: (i + 1) as u8,
+                    standard_mode: standard_mode(*m),
+                    mode_name: name.into(),
+                })
+            })
+            .collect()
+    }
+
+    /// The current value of a streamable message (empty when not one, or
+    /// when there is nothing to report, e.g. no position yet).
+    pub fn stream_message(&self, now_s: f64, id: u32) -> Vec<MavMessage> {
+        let t_ms = self.time_boot_ms(now_s);
+        let t_us = u64::from(t_ms) * 1000;
+        if id == HEARTBEAT_DATA::ID {
+            return vec![self.heartbeat()];
+        }
+        let v = self.vehicle.lock();
+        let tel = v.telemetry();
+        let obs = tel.observation;
+        let est = obs.estimate;
+        let geo = tel.position_geo;
+        let msg = match id {
+            SYS_STATUS_DATA::ID => {
+                let st = v.status();
+                let s = st.sensors;
+                type S = MavSysStatusSensor;
+                let present = S::MAV_SYS_STATUS_SENSOR_3D_GYRO
+                    | S::MAV_SYS_STATUS_SENSOR_3D_ACCEL
+                    | S::MAV_SYS_STATUS_SENSOR_GPS
+                    | S::MAV_SYS_STATUS_AHRS
+                    | S::MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+                    | S::MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+                    | S::MAV_SYS_STATUS_SENSOR_YAW_POSITION
+                    | S::MAV_SYS_STATUS_GEOFENCE
+                    | S::MAV_SYS_STATUS_PREARM_CHECK;
+                let mut enabled = present;
+                if !s.fence_enabled {
+                    enabled.remove(S::MAV_SYS_STATUS_GEOFENCE);
+                }
+                if !st.armed {
+                    enabled.remove(
+                        S::MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+                            | S::MAV_SYS_STATUS_SENSOR_YAW_POSITION,
+                    );
+                }
+                let mut health = S::empty();
+                if s.imu {
+                    health |= S::MAV_SYS_STATUS_SENSOR_3D_GYRO | S::MAV_SYS_STATUS_SENSOR_3D_ACCEL;
+                }
+                if s.gnss {
+                    health |= S::MAV_SYS_STATUS_SENSOR_GPS;
+                }
+                if s.estimator {
+                    health |= S::MAV_SYS_STATUS_AHRS;
+                }
+                if s.motors {
+                    health |= S::MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS;
+                }
+                if s.estimator && s.motors {
+                    health |= S::MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+                        | S::MAV_SYS_STATUS_SENSOR_YAW_POSITION;
+                }
+                if s.fence_ok {
+                    health |= S::MAV_SYS_STATUS_GEOFENCE;
+                }
+                if s.prearm_ok {
+                    health |= S::MAV_SYS_STATUS_PREARM_CHECK;
+                }
+                MavMessage::SYS_STATUS(SYS_STATUS_DATA {
+                    onboard_control_sensors_present: present,
+                    onboard_control_sensors_enabled: enabled,
+                    onboard_control_sensors_health: health,
+                    load: 0,
+                    voltage_battery: u16::MAX,
+                    current_battery: -1,
+                    drop_rate_comm: 0,
+                    errors_comm: 0,
+                    errors_count1: 0,
+                    errors_count2: 0,
+                    errors_count3: 0,
+                    errors_count4: 0,
+                    battery_remaining: -1,
+                    onboard_control_sensors_present_extended: MavSysStatusSensorExtended::empty(),
+                    onboard_control_sensors_enabled_extended: MavSysStatusSensorExtended::empty(),
+                    onboard_control_sensors_health_extended: MavSysStatusSensorExtended::empty(),
+                })
+            }
+            GLOBAL_POSITION_INT_DATA::ID => {
+                let (Some(s), Some(g)) = (est, geo) else {
+                    return Vec::new();
+                };
+                let vel = s.velocity_ne();
+                MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
+                    time_boot_ms: t_ms,
+                    lat: (g.lat_deg * 1e7).round() as i32,
+                    lon: (g.lon_deg * 1e7).round() as i32,
+                    alt: (v.origin().alt_m * 1000.0) as i32,
+                    relative_alt: 0,
+                    vx: (vel.x * 100.0).round().clamp(-32767.0, 32767.0) as i16,
+                    vy: (vel.y * 100.0).round().clamp(-32767.0, 32767.0) as i16,
+                    vz: 0,
+                    hdg: cd(s.psi_rad),
+                })
+            }
+            LOCAL_POSITION_NED_DATA::ID => {
+                let Some(s) = est else { return Vec::new() };
+                let vel = s.velocity_ne();
+                MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+                    time_boot_ms: t_ms,
+                    x: s.north_m as f32,
+                    y: s.east_m as f32,
+                    z: 0.0,
+                    vx: vel.x as f32,
+                    vy: vel.y as f32,
+                    vz: 0.0,
+                })
+            }
+            ATTITUDE_DATA::ID => {
+                let Some(s) = est else { return Vec::new() };
+                MavMessage::ATTITUDE(ATTITUDE_DATA {
+                    time_boot_ms: t_ms,
+                    roll: 0.0,
+                    pitch: 0.0,
+                    yaw: autopilot::state::wrap_pi(s.psi_rad) as f32,
+                    rollspeed: 0.0,
+                    pitchspeed: 0.0,
+                    yawspeed: s.r_rad_s as f32,
+                })
+            }
+            GPS_RAW_INT_DATA::ID => {
+                // From the estimate (the board's raw fixes are not forwarded
+                // to the vehicle); fix type from the estimator's GNSS health.
+                let fix = if obs.health.gnss_ok {
+                    GpsFixType::GPS_FIX_TYPE_RTK_FIXED
+                } else {
+                    GpsFixType::GPS_FIX_TYPE_NO_FIX
+                };
+                let (lat, lon) = geo.map_or((0, 0), |g| {
+                    (
+                        (g.lat_deg * 1e7).round() as i32,
+                        (g.lon_deg * 1e7).round() as i32,
+                    )
+                });
+                let h_acc_mm = obs
+                    .health
+                    .position_std_m
+                    .map_or(u32::MAX, |s| (s * 1000.0).clamp(0.0, 4e9) as u32);
+                MavMessage::GPS_RAW_INT(GPS_RAW_INT_DATA {
+                    time_usec: t_us,
+                    lat,
+                    lon,
+                    alt: (v.origin().alt_m * 1000.0) as i32,
+                    eph: obs
+                        .health
+                        .position_std_m
+                        .map_or(u16::MAX, |s| (s * 100.0).clamp(0.0, 65534.0) as u16),
+                    epv: u16::MAX,
+                    vel: (tel.ground_speed_m_s * 100.0).clamp(0.0, 65534.0) as u16,
+                    cog: cd(tel.course_rad),
+                    fix_type: fix,
+                    satellites_visible: if obs.health.gnss_ok { 20 } else { 0 },
+                    alt_ellipsoid: 0,
+                    h_acc: h_acc_mm,
+                    v_acc: 0,
+                    vel_acc: 0,
+                    hdg_acc: 0,
+                    yaw: 0,
+                })
+            }
+            VFR_HUD_DATA::ID => {
+                let Some(s) = est else { return Vec::new() };
+                let thrust = (obs.thrust_n[0] + obs.thrust_n[1]) * 0.5;
+                let max = 1.0_f64
+                    .max(obs.thrust_n[0].abs())
+                    .max(obs.thrust_n[1].abs());
+                let _ = max;
+                MavMessage::VFR_HUD(VFR_HUD_DATA {
+                    airspeed: tel.ground_speed_m_s as f32,
+                    groundspeed: tel.ground_speed_m_s as f32,
+                    alt: 0.0,
+                    climb: 0.0,
+                    heading: (cd(s.psi_rad) / 100) as i16,
+                    // Mean thrust as percent of 100 N (a display figure).
+                    throttle: thrust.abs().min(100.0) as u16,
+                })
+            }
+            HOME_POSITION_DATA::ID => {
+                let h = v.home();
+                let ne = v.home_ne_m();
+                MavMessage::HOME_POSITION(HOME_POSITION_DATA {
+                    latitude: (h.lat_deg * 1e7).round() as i32,
+                    longitude: (h.lon_deg * 1e7).round() as i32,
+                    altitude: (h.alt_m * 1000.0) as i32,
+                    x: ne.x as f32,
+                    y: ne.y as f32,
+                    z: 0.0,
+                    q: [1.0, 0.0, 0.0, 0.0],
+                    approach_x: 0.0,
+                    approach_y: 0.0,
+                    approach_z: 0.0,
+                    time_usec: t_us,
+                })
+            }
+            MISSION_CURRENT_DATA::ID => {
+                let p = v.mission_progress();
+                MavMessage::MISSION_CURRENT(MISSION_CURRENT_DATA {
+                    seq: p.current_seq,
+                    total: if p.total == 0 { u16::MAX } else { p.total },
+                    mission_state: match p.state {
+                        MissionState::NoMission => {
+                            mavlink::dialects::common::MissionState::MISSION_STATE_NO_MISSION
+                        }
+                        MissionState::NotStarted => {
+                            mavlink::dialects::common::MissionState::MISSION_STATE_NOT_STARTED
+                        }
+                        MissionState::Active => {
+                            mavlink::dialects::common::MissionState::MISSION_STATE_ACTIVE
+                        }
+                        MissionState::Paused => {
+                            mavlink::dialects::common::MissionState::MISSION_STATE_PAUSED
+                        }
+                        MissionState::Complete => {
+                            mavlink::dialects::common::MissionState::MISSION_STATE_COMPLETE
+                        }
+                    },
+                    mission_mode: u8::from(v.mode() == Mode::Auto),
+                    mission_id: v.mission_version(),
+                    fence_id: 0,
+                    rally_points_id: 0,
+                })
+            }
+            ACTUATOR_OUTPUT_STATUS_DATA::ID => {
+                let mut actuator = [0.0f32; 32];
+                actuator[0] = obs.thrust_n[0] as f32;
+                actuator[1] = obs.thrust_n[1] as f32;
+                MavMessage::ACTUATOR_OUTPUT_STATUS(ACTUATOR_OUTPUT_STATUS_DATA {
+                    time_usec: t_us,
+                    active: 0b11,
+                    actuator,
+                })
+            }
+            NAMED_VALUE_FLOAT_DATA::ID => {
+                let mut vals: Vec<(&str, f64)> = Vec::new();
+                if let Some(e) = obs.tracking_error_m {
+                    vals.push(("TRK_ERR", e.norm()));
+                    vals.push(("TRK_ERR_X", e.x));
+                    vals.push(("TRK_ERR_Y", e.y));
+                }
+                if let Some(d) = obs.disturbance_n {
+                    vals.push(("DIST_U", d.x));
+                    vals.push(("DIST_V", d.y));
+                    vals.push(("DIST_R", d.z));
+                }
+                if let Some(h) = obs.hd_j {
+                    vals.push(("H_D", h));
+                }
+                return vals
+                    .into_iter()
+                    .map(|(n, x)| {
+                        let mut name = [0u8; 10];
+                        name[..n.len()].copy_from_slice(n.as_bytes());
+                        MavMessage::NAMED_VALUE_FLOAT(NAMED_VALUE_FLOAT_DATA {
+                            time_boot_ms: t_ms,
+                            value: x as f32,
+                            name: name.into(),
+                        })
+                    })
+                    .collect();
+            }
+            CURRENT_MODE_DATA::ID => MavMessage::CURRENT_MODE(CURRENT_MODE_DATA {
+                custom_mode: v.mode().custom_mode(),
+                intended_custom_mode: v.mode().custom_mode(),
+                standard_mode: standard_mode(v.mode()),
+            }),
+            _ => return Vec::new(),
+        };
+        vec![msg]
+    }
+}

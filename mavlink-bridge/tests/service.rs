@@ -1,0 +1,265 @@
+//! The protocol state machine driven directly with simulated time: mission
+//! upload timeouts and retries, stream rates, GCS failsafe from heartbeats.
+
+use autopilot::vehicle::MissionType;
+use mavlink::MavlinkVersion;
+use mavlink::dialects::common::*;
+use mavlink_bridge::codec::RawFrame;
+use mavlink_bridge::gcs::{Out, Service, ServiceConfig};
+
+mod common;
+use common::*;
+
+const PEER: u64 = 7;
+
+fn frame(msg: &MavMessage) -> RawFrame {
+    let mut payload = [0u8; 255];
+    let n = mavlink::Message::ser(msg, MavlinkVersion::V2, &mut payload);
+    RawFrame {
+        version: MavlinkVersion::V2,
+        system_id: 255,
+        component_id: 190,
+        sequence: 0,
+        message_id: mavlink::Message::message_id(msg),
+        payload: payload[..n].to_vec(),
+    }
+}
+
+fn msgs(out: &[Out]) -> Vec<MavMessage> {
+    out.iter().filter_map(|o| o.msg().cloned()).collect()
+}
+
+fn count(n: u16) -> MavMessage {
+    MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
+        count: n,
+        target_system: 1,
+        target_component: 1,
+        mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+        opaque_id: 0,
+    })
+}
+
+fn item(seq: u16) -> MavMessage {
+    MavMessage::MISSION_ITEM_INT(mission_item(
+        seq,
+        470_000_000 + 100 * i32::from(seq),
+        80_000_000,
+        MavCmd::MAV_CMD_NAV_WAYPOINT,
+    ))
+}
+
+fn requests(out: &[Out]) -> Vec<u16> {
+    msgs(out)
+        .into_iter()
+        .filter_map(|m| match m {
+            MavMessage::MISSION_REQUEST_INT(r) => Some(r.seq),
+            _ => None,
+        })
+        .collect()
+}
+
+fn acks(out: &[Out]) -> Vec<MavMissionResult> {
+    msgs(out)
+        .into_iter()
+        .filter_map(|m| match m {
+            MavMessage::MISSION_ACK(a) => Some(a.mavtype),
+            _ => None,
+        })
+        .collect()
+}
+
+#[test]
+fn interrupted_upload_is_retried_then_cancelled_and_old_mission_kept() {
+    let v = vehicle();
+    let cfg = ServiceConfig::default();
+    let mut s = Service::new(v.clone(), cfg.clone(), 0.0);
+    // An accepted 2-item mission first.
+    let mut out = s.handle_frame(0.0, PEER, &frame(&count(2)));
+    out.extend(s.handle_frame(0.1, PEER, &frame(&item(0))));
+    out.extend(s.handle_frame(0.2, PEER, &frame(&item(1))));
+    assert_eq!(acks(&out), vec![MavMissionResult::MAV_MISSION_ACCEPTED]);
+    let before = v.lock().mission(MissionType::Mission).to_vec();
+
+    // A 3-item upload that stops after item 0.
+    let out = s.handle_frame(10.0, PEER, &frame(&count(3)));
+    assert_eq!(requests(&out), vec![0]);
+    let out = s.handle_frame(10.1, PEER, &frame(&item(0)));
+    assert_eq!(requests(&out), vec![1]);
+    // Simulated time: a tick every 10 ms for 20 s.
+    let mut rerequests = Vec::new();
+    let mut cancel_t = None;
+    let mut t = 10.1;
+    while t < 30.0 {
+        t += 0.01;
+        let out = s.tick(t);
+        rerequests.extend(requests(&out).into_iter().map(|q| (q, t)));
+        if acks(&out).contains(&MavMissionResult::MAV_MISSION_OPERATION_CANCELLED) {
+            cancel_t = Some(t);
+            break;
+        }
+    }
+    assert_eq!(
+        rerequests.len() as u32,
+        cfg.mission_retries,
+        "{rerequests:?}"
+    );
+    assert!(
+        rerequests.iter().all(|(q, _)| *q == 1),
+        "re-requests ask for the missing item 1"
+    );
+    // First re-request after one timeout, then one per timeout.
+    let first = rerequests[0].1 - 10.1;
+    assert!(
+        (first - cfg.mission_item_timeout_s).abs() < 0.02,
+        "first retry after {first} s"
+    );
+    let cancel = cancel_t.expect("upload cancelled") - 10.1;
+    let expect = cfg.mission_item_timeout_s * f64::from(cfg.mission_retries + 1);
+    assert!(
+        (cancel - expect).abs() < 0.05,
+        "cancelled after {cancel} s, expected {expect} s"
+    );
+    assert_eq!(
+        v.lock().mission(MissionType::Mission),
+        &before[..],
+        "old mission untouched"
+    );
+}
+
+#[test]
+fn duplicate_item_re_requests_the_expected_one() {
+    let mut s = Service::new(vehicle(), ServiceConfig::default(), 0.0);
+    s.handle_frame(0.0, PEER, &frame(&count(3)));
+    s.handle_frame(0.1, PEER, &frame(&item(0)));
+    let out = s.handle_frame(0.2, PEER, &frame(&item(0)));
+    assert_eq!(requests(&out), vec![1]);
+    let out = s.handle_frame(0.3, PEER, &frame(&item(2)));
+    assert_eq!(requests(&out), vec![1]);
+}
+
+#[test]
+fn stray_item_without_upload_is_nacked() {
+    let mut s = Service::new(vehicle(), ServiceConfig::default(), 0.0);
+    let out = s.handle_frame(0.0, PEER, &frame(&item(0)));
+    assert_eq!(acks(&out), vec![MavMissionResult::MAV_MISSION_ERROR]);
+}
+
+#[test]
+fn too_many_items_is_no_space() {
+    let mut s = Service::new(vehicle(), ServiceConfig::default(), 0.0);
+    let out = s.handle_frame(0.0, PEER, &frame(&count(60_000)));
+    assert_eq!(acks(&out), vec![MavMissionResult::MAV_MISSION_NO_SPACE]);
+}
+
+#[test]
+fn heartbeat_is_1_hz_in_simulated_time() {
+    let mut s = Service::new(vehicle(), ServiceConfig::default(), 0.0);
+    let mut n = 0;
+    let mut t = 0.0;
+    for _ in 0..1000 {
+        t += 0.01;
+        n += msgs(&s.tick(t))
+            .iter()
+            .filter(|m| matches!(m, MavMessage::HEARTBEAT(_)))
+            .count();
+    }
+    // 10 s of ticks: 10 heartbeats (the first at t = 0+).
+    assert!((10..=11).contains(&n), "{n} heartbeats in 10 s");
+}
+
+#[test]
+fn set_message_interval_changes_rate_and_minus_one_stops() {
+    let mut s = Service::new(vehicle(), ServiceConfig::default(), 0.0);
+    let set = |id: f32, us: f32| {
+        frame(&MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+            param1: id,
+            param2: us,
+            command: MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+            target_system: 1,
+            target_component: 1,
+            ..Default::default()
+        }))
+    };
+    s.handle_frame(0.0, PEER, &set(33.0, 50_000.0)); // GLOBAL_POSITION_INT at 20 Hz
+    let mut n = 0;
+    let mut t = 0.0;
+    for _ in 0..200 {
+        t += 0.01;
+        n += msgs(&s.tick(t))
+            .iter()
+            .filter(|m| matches!(m, MavMessage::GLOBAL_POSITION_INT(_)))
+            .count();
+    }
+    assert!(
+        (39..=41).contains(&n),
+        "{n} GLOBAL_POSITION_INT in 2 s at 20 Hz"
+    );
+    s.handle_frame(t, PEER, &set(33.0, -1.0));
+    let mut n = 0;
+    for _ in 0..200 {
+        t += 0.01;
+        n += msgs(&s.tick(t))
+            .iter()
+            .filter(|m| matches!(m, MavMessage::GLOBAL_POSITION_INT(_)))
+            .count();
+    }
+    assert_eq!(n, 0, "disabled stream stays silent");
+}
+
+#[test]
+fn gcs_heartbeat_loss_triggers_failsafe_statustext() {
+    let v = vehicle();
+    let mut s = Service::new(v.clone(), ServiceConfig::default(), 0.0);
+    let hb = frame(&MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+        custom_mode: 0,
+        mavtype: MavType::MAV_TYPE_GCS,
+        autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+        base_mode: MavModeFlag::empty(),
+        system_status: MavState::MAV_STATE_ACTIVE,
+        mavlink_version: 3,
+    }));
+    s.handle_frame(0.0, PEER, &hb);
+    v.lock().arm(0.0, false).unwrap();
+    let timeout = f64::from(v.lock().param_get("FS_TIMEOUT").unwrap());
+    // The loop keeps observing; the GCS goes silent.
+    let mut texts = Vec::new();
+    let mut t = 0.0;
+    while t < timeout + 1.0 {
+        t += 0.02;
+        v.lock().observe(t, &healthy(0.0, 0.0));
+        for m in msgs(&s.tick(t)) {
+            if let MavMessage::STATUSTEXT(st) = m {
+                texts.push((
+                    t,
+                    String::from_utf8_lossy(&st.text[..])
+                        .trim_end_matches('\0')
+                        .to_string(),
+                ));
+            }
+        }
+    }
+    let fs = texts
+        .iter()
+        .find(|(_, x)| x.contains("GCS"))
+        .expect("GCS failsafe announced");
+    assert!(
+        fs.0 > timeout && fs.0 < timeout + 0.1,
+        "announced at {} s, timeout {timeout} s",
+        fs.0
+    );
+    assert!(v.lock().failsafes().gcs);
+    let mut statuses = Vec::new();
+    for _ in 0..150 {
+        t += 0.01;
+        statuses.extend(msgs(&s.tick(t)).into_iter().filter_map(|m| match m {
+            MavMessage::HEARTBEAT(h) => Some(h.system_status),
+            _ => None,
+        }));
+    }
+    assert!(!statuses.is_empty(), "a heartbeat within 1.5 s");
+    assert!(
+        statuses.iter().all(|s| *s == MavState::MAV_STATE_CRITICAL),
+        "{statuses:?}"
+    );
+    assert!(s.stats().gcs_heartbeats >= 1);
+}
