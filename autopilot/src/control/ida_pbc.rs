@@ -534,7 +534,7 @@ mod tests {
     use super::*;
     use crate::VesselState;
     use crate::allocation::{Allocator, ThrusterLag};
-    use crate::control::test_plant::{Loop, Row, bow, paper_disturbance, rms};
+    use crate::control::test_plant::{Feed, Loop, Row, bow, half_bow_run, paper_disturbance, rms};
     use crate::guidance::RefSample;
     use crate::observer::DisturbanceObserver;
     use nalgebra::Vector3;
@@ -556,6 +556,7 @@ mod tests {
         let dist: &dyn Fn(f64) -> Vector3<f64> = if with_dist { &paper_disturbance } else { &zero };
         let reference = |t: f64| bow(t, 1.0);
         let mut lp = Loop {
+            feed: Feed::Interval,
             model: model.clone(),
             ctrl: &mut ctrl,
             observer: with_dist
@@ -813,6 +814,38 @@ mod tests {
         input.reference = RefSample::default();
         let out = ctrl.step(&input, 0.02);
         assert!(ctrl.sideslip().is_none() && out.tau_u_n.is_finite());
+    }
+
+    #[test]
+    fn observer_fed_the_command_misreads_lagging_thrusters() {
+        // Thrusters with 0.1 s lag. Fed the thruster model's applied thrust
+        // (mean and end values) the estimate matches the true push; fed the
+        // command, it books the lag's thrust deficit as "disturbance". (NOTES.md
+        // reports divergence for that case on its realistic scenario; on this
+        // nominal plant it stays bounded and only the estimate is wrong.)
+        let model = VesselParams::default();
+        let run = |feed: Feed| {
+            let mut c = IdaPbcController::new(IdaPbcGains::default(), model.clone()).unwrap();
+            let obs = DisturbanceObserver::new(Vector3::repeat(50.0), model.clone()).unwrap();
+            let rows = half_bow_run(&mut c, Some(obs), feed, 60.0);
+            let la = rms(&rows, 20.0, |r| r.out.tracking_error_m.norm());
+            let obs_err = rms(&rows, 20.0, |r| (r.tauhat - r.tau_d).norm());
+            (la, obs_err)
+        };
+        let (la_i, oe_i) = run(Feed::Interval);
+        let (la_m, oe_m) = run(Feed::Mean);
+        let (la_c, oe_c) = run(Feed::Commanded);
+        eprintln!(
+            "lagging thrusters, alpha 50: look-ahead / observer RMS: interval {la_i:.4} m / {oe_i:.2e} N, \
+             mean only {la_m:.4} m / {oe_m:.2e} N, commanded {la_c:.4} m / {oe_c:.2e} N"
+        );
+        // Exact discretisation plus the end-corrected quadrature: the only
+        // error left is O(Ts^4) and the 1/alpha lag of a constant push (none).
+        assert!(oe_i < 1e-2, "interval feed: observer RMS {oe_i} N");
+        // Mean only: the end correction assumes a held thrust, a small error.
+        assert!(oe_m < 0.1, "mean feed: observer RMS {oe_m} N");
+        // Command: off by the lag's deficit, tens of newtons.
+        assert!(oe_c > 10.0, "commanded feed: observer RMS {oe_c} N");
     }
 
     #[test]

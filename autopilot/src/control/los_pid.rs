@@ -319,47 +319,18 @@ impl Controller for LosPidController {
 mod tests {
     use super::*;
     use crate::VesselState;
-    use crate::allocation::{Allocator, ThrusterLag};
     use crate::control::ida_pbc::{IdaPbcController, IdaPbcGains};
-    use crate::control::test_plant::{Loop, Row, bow, rms};
+    use crate::control::test_plant::{Feed, Row, half_bow_run, rms};
     use crate::guidance::RefSample;
     use crate::observer::DisturbanceObserver;
     use nalgebra::Vector3;
 
-    /// A steady current-like push (N, N, N m), so the integrators have work.
-    fn push(_t: f64) -> Vector3<f64> {
-        Vector3::new(-5.0, 5.0, 1.0)
-    }
-
-    /// Half-frequency bow (peak 1.76 m/s) on the RK4 nominal plant with the
-    /// default boat's thrust limits and 0.1 s lag, 50 Hz, from rest on the path.
     fn bow_run(
         ctrl: &mut dyn Controller,
         observer: Option<DisturbanceObserver>,
         duration_s: f64,
     ) -> Vec<Row> {
-        let model = VesselParams::default();
-        let reference = |t: f64| bow(t, 0.5);
-        let r0 = bow(0.0, 0.5);
-        let psi0 = r0.vel_m_s.y.atan2(r0.vel_m_s.x);
-        let s0 = VesselState {
-            north_m: r0.pos_m.x,
-            east_m: r0.pos_m.y,
-            psi_rad: psi0,
-            ..Default::default()
-        };
-        let mut lp = Loop {
-            model: model.clone(),
-            ctrl,
-            observer,
-            allocator: Allocator::new(&model),
-            lag: ThrusterLag::new(&model),
-            ctrl_dt_s: 0.02,
-            plant_dt_s: 0.005,
-            reference: &reference,
-            disturbance: &push,
-        };
-        lp.run(s0, duration_s)
+        half_bow_run(ctrl, observer, Feed::Interval, duration_s)
     }
 
     #[test]

@@ -264,8 +264,21 @@ pub(crate) mod test_plant {
         }
     }
 
+    /// What the loop feeds the observer as "applied thrust".
+    #[derive(Clone, Copy, Debug, PartialEq)]
+    pub enum Feed {
+        /// Mean and end values from the thruster model (`step_interval`).
+        Interval,
+        /// The mean only (`step`, thrust taken as held).
+        Mean,
+        /// The command (wrong with lagging thrusters, NOTES.md).
+        Commanded,
+    }
+
     /// A sampled-and-held closed loop on the RK4 nominal plant.
     pub struct Loop<'a> {
+        /// Observer input.
+        pub feed: Feed,
         /// Plant (and controller) model.
         pub model: VesselParams,
         /// Controller under test.
@@ -304,9 +317,12 @@ pub(crate) mod test_plant {
                     let lag = self.lag.advance_interval(cmd, self.ctrl_dt_s);
                     applied = AppliedThrust::from_lag(&self.model, &lag);
                 }
-                let tauhat = match self.observer.as_mut() {
-                    Some(o) => o.step_interval(&s.nu(), &applied, self.ctrl_dt_s),
-                    None => Vector3::zeros(),
+                let held = self.model.thrust_to_tau(cmd.0, cmd.1);
+                let tauhat = match (self.observer.as_mut(), self.feed) {
+                    (Some(o), Feed::Interval) => o.step_interval(&s.nu(), &applied, self.ctrl_dt_s),
+                    (Some(o), Feed::Mean) => o.step(&s.nu(), &applied.mean_n, self.ctrl_dt_s),
+                    (Some(o), Feed::Commanded) => o.step(&s.nu(), &held, self.ctrl_dt_s),
+                    (None, _) => Vector3::zeros(),
                 };
                 let reference = (self.reference)(t);
                 let input = ControlInput {
@@ -350,6 +366,44 @@ pub(crate) mod test_plant {
             }
             rows
         }
+    }
+
+    /// A steady current-like push (N, N, N m), so integrators and observer have work.
+    pub fn push(_t: f64) -> Vector3<f64> {
+        Vector3::new(-5.0, 5.0, 1.0)
+    }
+
+    /// Half-frequency bow (peak 1.76 m/s) on the RK4 nominal plant with the
+    /// default boat's thrust limits and 0.1 s lag, 50 Hz, [`push`] as the
+    /// disturbance, from rest on the path heading along it.
+    pub fn half_bow_run(
+        ctrl: &mut dyn Controller,
+        observer: Option<DisturbanceObserver>,
+        feed: Feed,
+        duration_s: f64,
+    ) -> Vec<Row> {
+        let model = VesselParams::default();
+        let reference = |t: f64| bow(t, 0.5);
+        let r0 = bow(0.0, 0.5);
+        let s0 = VesselState {
+            north_m: r0.pos_m.x,
+            east_m: r0.pos_m.y,
+            psi_rad: r0.vel_m_s.y.atan2(r0.vel_m_s.x),
+            ..Default::default()
+        };
+        let mut lp = Loop {
+            feed,
+            model: model.clone(),
+            ctrl,
+            observer,
+            allocator: Allocator::new(&model),
+            lag: ThrusterLag::new(&model),
+            ctrl_dt_s: 0.02,
+            plant_dt_s: 0.005,
+            reference: &reference,
+            disturbance: &push,
+        };
+        lp.run(s0, duration_s)
     }
 
     /// Root mean square of `f(row)` over rows with t >= `from_s`.
