@@ -95,7 +95,11 @@ impl Default for IdaPbcGains {
 
 impl IdaPbcGains {
     /// The paper's simulation gains (sec. 5.1): Kd = diag(0.65, 0.65),
-    /// S22 = diag(-500, 0, -1700), delta 0.5 m, no CG compensation.
+    /// S22 = diag(-500, 0, -1700), no CG compensation. The paper does not
+    /// give delta; 0.5 m is a third of the 1.5 m hull, the value of NOTES.md's
+    /// numerical check (look-ahead RMS 1.5e-3 m at 50 Hz, reproduced by the
+    /// tests here), and any delta > 0 keeps the sway zero dynamics stable in
+    /// forward motion (NOTES.md).
     pub fn paper() -> Self {
         Self {
             kd1: 0.65,
