@@ -368,24 +368,38 @@ impl Plant {
         body.add_torque(a2.yaw_rad_s2 * hull_p.yaw_inertia_kg_m2, true);
         self.world.step();
 
-        // Without contact impulses the step's acceleration was uniform, and we
-        // replace rapier's sub-stepped pose update (which adds h^2 a / (2 N)
-        // for N substeps and under-rotates by (h r / N)^3 / 3 per substep, a
-        // first-order error the hull's Munk-moment yaw instability above
-        // ~1.1 m/s would amplify) by the trapezoidal rule, exact for that
-        // acceleration. With contacts, rapier's own pose stands.
+        // When rapier's pose is exactly what its sub-stepped integration of a
+        // uniform acceleration gives (no contact impulse, no CCD motion
+        // clamp), we replace that pose update, which adds h^2 a / (2 N) for N
+        // substeps and under-rotates by (h r / N)^3 / 3 per substep (a
+        // first-order error that the hull's Munk-moment yaw instability above
+        // ~1.1 m/s would amplify), by the trapezoidal rule, exact for that
+        // acceleration. Otherwise (contacts, CCD) rapier's own pose stands.
         let impulse_n_s = self.contact_impulse_n_s();
+        let n_sub = self
+            .world
+            .integration_parameters
+            .num_solver_iterations
+            .max(1) as f64;
         let body = &mut self.world.bodies[self.hull];
         let lv = body.linvel();
         let v1 = Vector2::new(lv.x, lv.y);
         let r1 = body.angvel();
-        if impulse_n_s == 0.0 {
+        let tr = body.translation();
+        let rapier_p1 = Vector2::new(tr.x, tr.y);
+        let free_p1 = p0 + v0 * h + (v1 - v0) * (h * (n_sub + 1.0) / (2.0 * n_sub));
+        let free_psi1 = psi0 + r0 * h + (r1 - r0) * (h * (n_sub + 1.0) / (2.0 * n_sub));
+        let rapier_dpsi = wrap_pi(body.rotation().angle() - psi0);
+        let free_motion = impulse_n_s == 0.0
+            && (rapier_p1 - free_p1).norm() <= 1e-9 * (1.0 + v1.norm() * h)
+            && (rapier_dpsi - (free_psi1 - psi0)).abs() <= 1e-6;
+        if free_motion {
             let p1 = p0 + (v0 + v1) * (h / 2.0);
             let dpsi = (r0 + r1) * (h / 2.0);
             body.set_position(Pose::new(rvec(p1), psi0 + dpsi), false);
             self.psi_rad += dpsi;
         } else {
-            self.psi_rad += wrap_pi(body.rotation().angle() - psi0);
+            self.psi_rad += rapier_dpsi;
         }
         let psi1 = psi0 + (self.psi_rad - psi_unwrapped0);
 
