@@ -1,0 +1,274 @@
+//! Failsafes as ArduPilot Rover users expect them: each one triggered,
+//! announced by STATUSTEXT, and visible in HEARTBEAT (mode, system_status).
+
+use mavlink::dialects::common::*;
+use sitl_tests::sitl::fence_polygon_items;
+use sitl_tests::{LatLon, Mode, Sitl, SitlOptions};
+
+const READY_TIMEOUT_S: f64 = 120.0;
+
+async fn ready_sitl(opts: SitlOptions) -> Sitl {
+    let mut sitl = Sitl::start(opts)
+        .await
+        .expect("usv sitl starts and sends HEARTBEAT");
+    sitl.wait_prearm_ok(READY_TIMEOUT_S)
+        .await
+        .expect("pre-arm checks pass within 120 s of simulated time");
+    sitl
+}
+
+/// Arms and starts a long one-waypoint mission `north_m` north of home.
+async fn underway(sitl: &mut Sitl, north_m: f64) -> LatLon {
+    let home = sitl.home().await.expect("HOME_POSITION");
+    sitl.upload_mission(&[home.offset(north_m, 0.0)])
+        .await
+        .expect("mission accepted");
+    sitl.arm().await.expect("arm");
+    sitl.set_mode(Mode::Auto).await.expect("AUTO");
+    // Under way: a few metres from home.
+    let mut moved = 0.0;
+    sitl.wait_message("boat 3 m from home", 60.0, |r| match &r.msg {
+        MavMessage::GLOBAL_POSITION_INT(p) => {
+            moved = LatLon::from_e7(p.lat, p.lon).distance_m(home);
+            (moved >= 3.0).then_some(())
+        }
+        _ => None,
+    })
+    .await
+    .expect("the boat gets under way in AUTO");
+    home
+}
+
+async fn gcs_loss_leads_to(action: f32, expected: Mode) {
+    let mut sitl = ready_sitl(SitlOptions::default()).await;
+    sitl.set_param_ok("FS_GCS_ENABLE", 1.0)
+        .await
+        .expect("FS_GCS_ENABLE = 1");
+    sitl.set_param_ok("FS_ACTION", action)
+        .await
+        .expect("FS_ACTION settable");
+    sitl.set_param_ok("FS_TIMEOUT", 3.0)
+        .await
+        .expect("FS_TIMEOUT = 3 s");
+    underway(&mut sitl, 200.0).await;
+    let t_stop = sitl.sim_time_s().expect("vehicle time");
+    sitl.stop_gcs_heartbeats();
+    let text = sitl
+        .wait_statustext("failsafe", 15.0)
+        .await
+        .expect("a STATUSTEXT announces the GCS failsafe within FS_TIMEOUT + 12 s");
+    let t_fs = sitl.sim_time_s().expect("vehicle time");
+    println!(
+        "GCS failsafe after {:.1} s without heartbeat: {text:?}",
+        t_fs - t_stop
+    );
+    assert!(
+        text.to_lowercase().contains("gcs"),
+        "the failsafe STATUSTEXT names the GCS: {text:?}"
+    );
+    assert!(
+        t_fs - t_stop >= 3.0 - 1.0,
+        "the failsafe does not fire before FS_TIMEOUT (3 s): it fired after {:.1} s",
+        t_fs - t_stop
+    );
+    sitl.wait_mode(expected, 5.0).await.unwrap_or_else(|e| {
+        panic!(
+            "FS_ACTION {action} switches to {expected:?}: {e:#}; mode is {:?}",
+            sitl.mode()
+        )
+    });
+    let hb = sitl.wait_heartbeat(3.0).await.expect("heartbeat");
+    assert_eq!(
+        hb.system_status,
+        MavState::MAV_STATE_CRITICAL,
+        "an active failsafe shows as MAV_STATE_CRITICAL in HEARTBEAT"
+    );
+    sitl.resume_gcs_heartbeats();
+    sitl.wait_statustext("cleared", 10.0)
+        .await
+        .expect("the GCS failsafe is announced cleared when heartbeats resume");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn gcs_heartbeat_loss_with_fs_action_rtl_switches_to_rtl() {
+    gcs_loss_leads_to(1.0, Mode::Rtl).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn gcs_heartbeat_loss_with_fs_action_hold_switches_to_hold() {
+    gcs_loss_leads_to(2.0, Mode::Hold).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn gcs_heartbeat_loss_with_fs_gcs_enable_2_continues_the_mission() {
+    let mut sitl = ready_sitl(SitlOptions::default()).await;
+    sitl.set_param_ok("FS_GCS_ENABLE", 2.0)
+        .await
+        .expect("FS_GCS_ENABLE = 2 (continue in AUTO)");
+    sitl.set_param_ok("FS_TIMEOUT", 3.0)
+        .await
+        .expect("FS_TIMEOUT = 3 s");
+    let home = sitl.home().await.expect("home");
+    let wp = home.offset(25.0, 0.0);
+    sitl.upload_mission(&[wp]).await.expect("mission");
+    sitl.arm().await.expect("arm");
+    sitl.set_mode(Mode::Auto).await.expect("AUTO");
+    sitl.stop_gcs_heartbeats();
+    sitl.wait_statustext("failsafe", 15.0)
+        .await
+        .expect("the GCS loss is still announced");
+    assert_eq!(
+        sitl.mode(),
+        Some(Mode::Auto),
+        "with FS_GCS_ENABLE = 2 the boat stays in AUTO"
+    );
+    sitl.wait_reached(0, 120.0)
+        .await
+        .expect("the mission goes on to its waypoint without a ground station");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn geofence_breach_triggers_fence_action() {
+    let mut sitl = ready_sitl(SitlOptions::default()).await;
+    let home = sitl.home().await.expect("home");
+    // A 40 m x 40 m inclusion square centred on home.
+    let fence = [
+        home.offset(20.0, -20.0),
+        home.offset(20.0, 20.0),
+        home.offset(-20.0, 20.0),
+        home.offset(-20.0, -20.0),
+    ];
+    let r = sitl
+        .upload_items(
+            MavMissionType::MAV_MISSION_TYPE_FENCE,
+            &fence_polygon_items(&fence, true),
+        )
+        .await
+        .expect("fence upload completes");
+    assert_eq!(
+        r,
+        MavMissionResult::MAV_MISSION_ACCEPTED,
+        "an inclusion polygon fence is accepted"
+    );
+    let back = sitl
+        .download_items(MavMissionType::MAV_MISSION_TYPE_FENCE)
+        .await
+        .expect("fence download");
+    assert_eq!(back.len(), 4, "the fence round-trips");
+    sitl.set_param_ok("FENCE_ACTION", 2.0)
+        .await
+        .expect("FENCE_ACTION = 2 (HOLD)");
+    sitl.set_param_ok("FENCE_MARGIN", 1.0)
+        .await
+        .expect("FENCE_MARGIN = 1 m");
+    sitl.set_param_ok("FENCE_ENABLE", 1.0)
+        .await
+        .expect("FENCE_ENABLE = 1");
+    // A waypoint 40 m north: outside the fence.
+    sitl.upload_mission(&[home.offset(40.0, 0.0)])
+        .await
+        .expect("mission");
+    sitl.arm()
+        .await
+        .expect("arming inside the fence is allowed");
+    sitl.set_mode(Mode::Auto).await.expect("AUTO");
+    let text = sitl
+        .wait_statustext("fence", 120.0)
+        .await
+        .expect("a STATUSTEXT announces the fence breach");
+    println!("fence: {text:?}");
+    let p = sitl.position().expect("position");
+    let north = home.ne_to(p)[0];
+    assert!(
+        north >= 20.0 - 1.0 - 2.0,
+        "the breach is announced near the fence line (FENCE_MARGIN 1 m): boat at {north:.1} m north, fence at 20 m"
+    );
+    sitl.wait_mode(Mode::Hold, 5.0)
+        .await
+        .expect("FENCE_ACTION 2 switches to HOLD");
+    let hb = sitl.wait_heartbeat(3.0).await.expect("heartbeat");
+    assert_eq!(
+        hb.system_status,
+        MavState::MAV_STATE_CRITICAL,
+        "a fence breach shows as MAV_STATE_CRITICAL"
+    );
+    let sys = sitl
+        .wait_message("SYS_STATUS", 3.0, |r| match &r.msg {
+            MavMessage::SYS_STATUS(s) => Some(s.clone()),
+            _ => None,
+        })
+        .await
+        .expect("SYS_STATUS");
+    let fence_bit = MavSysStatusSensor::MAV_SYS_STATUS_GEOFENCE;
+    assert!(
+        sys.onboard_control_sensors_enabled.contains(fence_bit),
+        "SYS_STATUS shows the geofence enabled"
+    );
+    assert!(
+        !sys.onboard_control_sensors_health.contains(fence_bit),
+        "SYS_STATUS shows the geofence unhealthy while breached"
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn guided_target_outside_the_fence_is_refused() {
+    let mut sitl = ready_sitl(SitlOptions::default()).await;
+    let home = sitl.home().await.expect("home");
+    let fence = [
+        home.offset(20.0, -20.0),
+        home.offset(20.0, 20.0),
+        home.offset(-20.0, 20.0),
+        home.offset(-20.0, -20.0),
+    ];
+    let r = sitl
+        .upload_items(
+            MavMissionType::MAV_MISSION_TYPE_FENCE,
+            &fence_polygon_items(&fence, true),
+        )
+        .await
+        .expect("fence upload");
+    assert_eq!(r, MavMissionResult::MAV_MISSION_ACCEPTED, "fence accepted");
+    sitl.set_param_ok("FENCE_ENABLE", 1.0)
+        .await
+        .expect("FENCE_ENABLE = 1");
+    sitl.arm().await.expect("arm");
+    sitl.set_mode(Mode::Guided).await.expect("GUIDED");
+    let (x, y) = home.offset(60.0, 0.0).to_e7();
+    let r = sitl
+        .command_int(
+            MavCmd::MAV_CMD_DO_REPOSITION,
+            MavFrame::MAV_FRAME_GLOBAL,
+            [-1.0, 0.0, 0.0, f32::NAN],
+            x,
+            y,
+            0.0,
+        )
+        .await
+        .expect("DO_REPOSITION answered");
+    assert!(
+        !r.accepted(),
+        "a GUIDED target outside the fence is refused: {:?}",
+        r.result
+    );
+    let inside = home.offset(10.0, 5.0);
+    let (x, y) = inside.to_e7();
+    let r = sitl
+        .command_int(
+            MavCmd::MAV_CMD_DO_REPOSITION,
+            MavFrame::MAV_FRAME_GLOBAL,
+            [-1.0, 0.0, 0.0, f32::NAN],
+            x,
+            y,
+            0.0,
+        )
+        .await
+        .expect("DO_REPOSITION answered");
+    assert!(
+        r.accepted(),
+        "a GUIDED target inside the fence is accepted: {r:?}"
+    );
+    let wp_radius = f64::from(sitl.get_param("WP_RADIUS").await.expect("WP_RADIUS"));
+    sitl.wait_until_within(inside, wp_radius, 90.0)
+        .await
+        .expect("GUIDED goes to the accepted target");
+}
