@@ -36,6 +36,7 @@ pub use mode::Mode;
 use crate::VesselState;
 use crate::guidance::{RefSample, Reference};
 use crate::model::VesselParams;
+use crate::nav::{InitStage, NavEstimate, NavHealth, NavInput};
 use crate::params::{ParamError, Params};
 use deps::HoldPoint;
 use mission::cmd;
@@ -79,18 +80,74 @@ pub struct ParamRefusal {
     pub error: ParamError,
 }
 
-/// Estimator health as the vehicle needs it (the loop fills this from the
-/// estimator's own health report).
+/// The estimator's report as the vehicle reads it.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct NavHealth {
-    /// The estimator is initialised and its outputs usable.
-    pub healthy: bool,
-    /// 1-sigma horizontal position uncertainty, m (`None` before initialisation).
+pub struct NavStatus {
+    /// The estimator's verdict ([`crate::nav::Estimator::health`]); `None`
+    /// before the estimator reported anything.
+    pub health: Option<NavHealth>,
+    /// Position std along the worst axis, 1 sigma, m
+    /// ([`crate::nav::NavEstimate::position_std_m`]).
     pub position_std_m: Option<f64>,
-    /// IMU samples arriving at the expected rate.
-    pub imu_ok: bool,
-    /// GNSS fixes arriving (not in a dropout).
-    pub gnss_ok: bool,
+}
+
+impl NavStatus {
+    /// From the estimator's health and (if any) its estimate.
+    pub fn from_nav(health: NavHealth, estimate: Option<&NavEstimate>) -> Self {
+        Self {
+            health: Some(health),
+            position_std_m: estimate.map(|e| e.position_std_m),
+        }
+    }
+
+    /// A healthy report with position std `position_std_m` (tests, replays).
+    pub fn ok(position_std_m: f64) -> Self {
+        Self {
+            health: Some(NavHealth::Ok),
+            position_std_m: Some(position_std_m),
+        }
+    }
+
+    /// Good enough to arm on: [`NavHealth::Ok`].
+    pub fn arm_ok(&self) -> bool {
+        matches!(self.health, Some(NavHealth::Ok))
+    }
+
+    /// Good enough to steer by: Ok or dead reckoning within the limits.
+    pub fn usable(&self) -> bool {
+        matches!(
+            self.health,
+            Some(NavHealth::Ok | NavHealth::DeadReckoning { .. })
+        )
+    }
+
+    /// IMU samples arriving.
+    pub fn imu_ok(&self) -> bool {
+        !matches!(
+            self.health,
+            None | Some(
+                NavHealth::Initialising {
+                    waiting_for: InitStage::Imu
+                } | NavHealth::Stale {
+                    input: NavInput::Imu,
+                    ..
+                }
+            )
+        )
+    }
+
+    /// GNSS fixes arriving and fused.
+    pub fn gnss_ok(&self) -> bool {
+        matches!(
+            self.health,
+            Some(
+                NavHealth::Ok
+                    | NavHealth::Initialising {
+                        waiting_for: InitStage::Heading
+                    }
+            )
+        )
+    }
 }
 
 /// What the control loop observed in one tick.
@@ -98,8 +155,8 @@ pub struct NavHealth {
 pub struct Observation {
     /// State estimate of the CG (`None` when the estimator has none).
     pub estimate: Option<VesselState>,
-    /// Estimator health.
-    pub health: NavHealth,
+    /// Estimator report.
+    pub nav: NavStatus,
     /// The motor/sensor board is talking (heartbeats and sensor frames fresh).
     pub board_alive: bool,
     /// Thrusts commanded [left, right], N.
@@ -335,6 +392,9 @@ pub struct Vehicle {
     #[serde(default = "yes")]
     replan: bool,
     failsafes: Failsafes,
+    /// The estimate has been usable at least once since start.
+    #[serde(default)]
+    nav_was_usable: bool,
     /// Vehicle time of the last ground-station heartbeat, s.
     last_gcs_s: Option<f64>,
     telemetry: Telemetry,
@@ -368,6 +428,7 @@ impl Vehicle {
             plan: None,
             replan: true,
             failsafes: Failsafes::default(),
+            nav_was_usable: false,
             last_gcs_s: None,
             telemetry: Telemetry::default(),
             events: EventLog::default(),
@@ -527,13 +588,16 @@ impl Vehicle {
         if !obs.board_alive {
             return Some("board not responding".into());
         }
-        if !obs.health.imu_ok {
+        if !obs.nav.imu_ok() {
             return Some("IMU not healthy".into());
         }
-        if !obs.health.healthy || obs.estimate.is_none() {
-            return Some("estimator not healthy".into());
+        if !obs.nav.arm_ok() || obs.estimate.is_none() {
+            return Some(match obs.nav.health {
+                Some(h) if !h.is_ok() => format!("estimator not healthy: {h}"),
+                _ => "estimator not healthy".into(),
+            });
         }
-        if let Some(std) = obs.health.position_std_m
+        if let Some(std) = obs.nav.position_std_m
             && std > self.p("FS_EKF_THRESH")
         {
             return Some(format!(
@@ -598,7 +662,7 @@ impl Vehicle {
 
     fn position_ok(&self) -> bool {
         let o = &self.telemetry.observation;
-        o.estimate.is_some() && o.health.healthy
+        o.estimate.is_some() && o.nav.usable()
     }
 
     /// Changes mode. Autonomous modes need a position estimate; AUTO needs a
@@ -913,9 +977,9 @@ impl Vehicle {
             failsafes: self.failsafes,
             system_state,
             sensors: SensorHealth {
-                imu: o.health.imu_ok,
-                gnss: o.health.gnss_ok,
-                estimator: o.health.healthy && !self.failsafes.ekf,
+                imu: o.nav.imu_ok(),
+                gnss: o.nav.gnss_ok(),
+                estimator: o.nav.usable() && !self.failsafes.ekf,
                 motors: o.board_alive,
                 fence_enabled: self.p("FENCE_ENABLE") >= 0.5,
                 fence_ok: !self.failsafes.fence,
@@ -950,7 +1014,7 @@ impl Vehicle {
             && !s.is_finite()
         {
             obs.estimate = None;
-            obs.health.healthy = false;
+            obs.nav.health = None;
         }
         self.telemetry.t_s = t_s;
         self.telemetry.observation = obs;
@@ -992,7 +1056,13 @@ impl Vehicle {
             }
         }
         // Sensors lost (IMU or estimator unusable).
-        let sensors = o.board_alive && (!o.health.imu_ok || o.estimate.is_none());
+        // Sensor and EKF failsafes start once the estimate was usable
+        // (before that, the arming checks keep the motors off).
+        if o.nav.usable() && o.estimate.is_some() {
+            self.nav_was_usable = true;
+        }
+        let sensors =
+            self.nav_was_usable && o.board_alive && (!o.nav.imu_ok() || o.estimate.is_none());
         if sensors != self.failsafes.sensors {
             self.failsafes.sensors = sensors;
             if sensors {
@@ -1010,8 +1080,10 @@ impl Vehicle {
         }
         // Estimate too uncertain (FS_EKF_THRESH as a 1-sigma position, m).
         let thresh = self.p("FS_EKF_THRESH");
-        let ekf = o.estimate.is_some()
-            && (!o.health.healthy || o.health.position_std_m.is_none_or(|s| s > thresh));
+        let ekf = self.nav_was_usable
+            && o.estimate.is_some()
+            && o.nav.imu_ok()
+            && (!o.nav.usable() || o.nav.position_std_m.is_none_or(|s| s > thresh));
         if ekf != self.failsafes.ekf {
             self.failsafes.ekf = ekf;
             if ekf {

@@ -1,6 +1,7 @@
 //! Vehicle state machine scenarios: arming checks, failsafes, modes, missions.
 
 use super::*;
+use crate::nav::{InitStage, NavHealth, NavInput};
 
 const ORIGIN: GeoPoint = GeoPoint {
     lat_deg: 47.0,
@@ -19,12 +20,7 @@ fn healthy_at(north_m: f64, east_m: f64) -> Observation {
             east_m,
             ..Default::default()
         }),
-        health: NavHealth {
-            healthy: true,
-            position_std_m: Some(0.05),
-            imu_ok: true,
-            gnss_ok: true,
-        },
+        nav: NavStatus::ok(0.05),
         board_alive: true,
         ..Default::default()
     }
@@ -98,9 +94,13 @@ fn arm_refused_without_board_with_reason() {
 fn arm_refused_when_estimator_unhealthy() {
     let mut v = vehicle();
     let mut o = healthy_at(0.0, 0.0);
-    o.health.healthy = false;
+    o.nav.health = Some(NavHealth::Initialising {
+        waiting_for: InitStage::GnssFix,
+    });
     v.observe(1.0, &o);
-    assert!(matches!(v.arm(1.0, false), Err(VehicleError::PreArm(r)) if r.contains("estimator")));
+    assert!(
+        matches!(v.arm(1.0, false), Err(VehicleError::PreArm(r)) if r == "estimator not healthy: nav init: waiting for GNSS fix")
+    );
 }
 
 #[test]
@@ -115,8 +115,11 @@ fn arm_refused_in_auto_without_mission() {
 fn force_arm_skips_checks() {
     let mut v = vehicle();
     let mut o = healthy_at(0.0, 0.0);
-    o.health.healthy = false;
+    o.nav.health = Some(NavHealth::Initialising {
+        waiting_for: InitStage::Heading,
+    });
     v.observe(1.0, &o);
+    assert!(v.arm(1.0, false).is_err());
     assert!(v.arm(1.0, true).is_ok());
     assert!(v.armed());
 }
@@ -366,10 +369,44 @@ fn sensors_lost_makes_motors_neutral() {
     v.arm(0.0, false).unwrap();
     v.set_mode(0.0, Mode::Loiter).unwrap();
     let mut o = healthy_at(0.0, 0.0);
-    o.health.imu_ok = false;
+    o.nav.health = Some(NavHealth::Stale {
+        input: NavInput::Imu,
+        age_s: 0.5,
+    });
     v.observe(0.2, &o);
     assert!(v.failsafes().sensors);
     assert_eq!(v.reference_at(0.2), None);
+}
+
+#[test]
+fn no_sensor_failsafe_before_first_usable_estimate() {
+    let mut v = Vehicle::new(ORIGIN, Params::default(), VesselParams::default());
+    let mut o = healthy_at(0.0, 0.0);
+    o.estimate = None;
+    o.nav.health = Some(NavHealth::Initialising {
+        waiting_for: InitStage::Imu,
+    });
+    v.observe(0.0, &o);
+    assert_eq!(
+        v.failsafes(),
+        Failsafes::default(),
+        "booting is not a failsafe"
+    );
+    assert!(v.prearm_failure().is_some());
+}
+
+#[test]
+fn dead_reckoning_steers_but_does_not_arm() {
+    let mut v = vehicle();
+    let mut o = healthy_at(0.0, 0.0);
+    o.nav.health = Some(NavHealth::DeadReckoning { since_s: 0.0 });
+    v.observe(1.0, &o);
+    assert!(v.arm(1.0, false).is_err(), "no arming on dead reckoning");
+    v.arm(1.0, true).unwrap();
+    v.set_mode(1.0, Mode::Loiter).unwrap();
+    v.observe(1.1, &o);
+    assert!(!v.failsafes().ekf && !v.failsafes().sensors);
+    assert!(v.reference_at(1.1).is_some());
 }
 
 #[test]
@@ -379,10 +416,10 @@ fn ekf_failsafe_above_threshold() {
     v.set_mode(0.0, Mode::Loiter).unwrap();
     let thresh = f64::from(v.param_get("FS_EKF_THRESH").unwrap());
     let mut o = healthy_at(0.0, 0.0);
-    o.health.position_std_m = Some(thresh * 0.9);
+    o.nav.position_std_m = Some(thresh * 0.9);
     v.observe(1.0, &o);
     assert!(!v.failsafes().ekf);
-    o.health.position_std_m = Some(thresh * 1.1);
+    o.nav.position_std_m = Some(thresh * 1.1);
     v.observe(2.0, &o);
     assert!(v.failsafes().ekf);
     assert_eq!(v.mode(), Mode::Hold);

@@ -381,7 +381,7 @@ impl Service {
             GPS_RAW_INT_DATA::ID => {
                 // From the estimate (the board's raw fixes are not forwarded
                 // to the vehicle); fix type from the estimator's GNSS health.
-                let fix = if obs.health.gnss_ok {
+                let fix = if obs.nav.gnss_ok() {
                     GpsFixType::GPS_FIX_TYPE_RTK_FIXED
                 } else {
                     GpsFixType::GPS_FIX_TYPE_NO_FIX
@@ -393,7 +393,7 @@ impl Service {
                     )
                 });
                 let h_acc_mm = obs
-                    .health
+                    .nav
                     .position_std_m
                     .map_or(u32::MAX, |s| (s * 1000.0).clamp(0.0, 4e9) as u32);
                 MavMessage::GPS_RAW_INT(GPS_RAW_INT_DATA {
@@ -402,14 +402,14 @@ impl Service {
                     lon,
                     alt: (v.origin().alt_m * 1000.0) as i32,
                     eph: obs
-                        .health
+                        .nav
                         .position_std_m
                         .map_or(u16::MAX, |s| (s * 100.0).clamp(0.0, 65534.0) as u16),
                     epv: u16::MAX,
                     vel: (tel.ground_speed_m_s * 100.0).clamp(0.0, 65534.0) as u16,
                     cog: cd(tel.course_rad),
                     fix_type: fix,
-                    satellites_visible: if obs.health.gnss_ok { 20 } else { 0 },
+                    satellites_visible: if obs.nav.gnss_ok() { 20 } else { 0 },
                     alt_ellipsoid: 0,
                     h_acc: h_acc_mm,
                     v_acc: 0,

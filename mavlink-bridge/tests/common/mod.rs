@@ -10,7 +10,7 @@ use autopilot::VesselState;
 use autopilot::geo::GeoPoint;
 use autopilot::model::VesselParams;
 use autopilot::params::Params;
-use autopilot::vehicle::{NavHealth, Observation, Vehicle, VehicleHandle};
+use autopilot::vehicle::{NavStatus, Observation, Vehicle, VehicleHandle};
 use mavlink::dialects::common::*;
 use mavlink_bridge::codec::{FrameDecoder, RawFrame, encode_v1, encode_v2, encode_v2_raw};
 use mavlink_bridge::gcs::{GcsConfig, GcsServer};
@@ -33,12 +33,7 @@ pub fn healthy(north_m: f64, east_m: f64) -> Observation {
             east_m,
             ..Default::default()
         }),
-        health: NavHealth {
-            healthy: true,
-            position_std_m: Some(0.05),
-            imu_ok: true,
-            gnss_ok: true,
-        },
+        nav: NavStatus::ok(0.05),
         board_alive: true,
         ..Default::default()
     }
