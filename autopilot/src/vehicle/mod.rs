@@ -34,7 +34,7 @@ pub use mission::{MissionError, MissionItem, MissionType};
 pub use mode::Mode;
 
 use crate::VesselState;
-use crate::guidance::{RefSample, Reference};
+use crate::guidance::{GuidanceError, Limits, RefSample, Reference, TrajectorySpec};
 use crate::model::VesselParams;
 use crate::nav::{InitStage, NavEstimate, NavHealth, NavInput};
 use crate::params::{ParamError, Params};
@@ -298,6 +298,11 @@ pub enum PlanKind {
         /// Point [north, east], m.
         point_m: Vector2<f64>,
     },
+    /// Tracking a trajectory uploaded over the REST API, in AUTO.
+    Trajectory {
+        /// The spec (built against the origin and [`Vehicle::trajectory_limits`]).
+        spec: TrajectorySpec,
+    },
     /// Following a smooth path through targets.
     Path {
         /// Start [north, east], m.
@@ -386,6 +391,16 @@ pub struct Vehicle {
     /// Speed set by DO_CHANGE_SPEED, m/s (`None` = WP_SPEED).
     speed_override_m_s: Option<f64>,
     guided_target_m: Option<Vector2<f64>>,
+    /// Trajectory uploaded over the REST API, waiting to be started.
+    #[serde(default)]
+    pending_trajectory: Option<TrajectorySpec>,
+    /// Started REST trajectory: AUTO tracks it instead of the mission until
+    /// a mission command (MISSION_START, set-current, upload) takes over.
+    #[serde(default)]
+    active_trajectory: Option<TrajectorySpec>,
+    /// Increases with every trajectory upload or start.
+    #[serde(default)]
+    trajectory_revision: u64,
     plan: Option<Plan>,
     /// A new plan must be built at the next observation (mode change, arming,
     /// mission change, deserialisation).
@@ -425,6 +440,9 @@ impl Vehicle {
             run: MissionRun::default(),
             speed_override_m_s: None,
             guided_target_m: None,
+            pending_trajectory: None,
+            active_trajectory: None,
+            trajectory_revision: 0,
             plan: None,
             replan: true,
             failsafes: Failsafes::default(),
@@ -608,7 +626,10 @@ impl Vehicle {
         if let Err(e) = self.params.validate(&self.model) {
             return Some(format!("gains invalid: {e}"));
         }
-        if self.mode == Mode::Auto && !self.mission.iter().any(MissionItem::is_nav) {
+        if self.mode == Mode::Auto
+            && self.active_trajectory.is_none()
+            && !self.mission.iter().any(MissionItem::is_nav)
+        {
             return Some("AUTO needs a mission with a waypoint".into());
         }
         if self.p("FENCE_ENABLE") >= 0.5
@@ -676,7 +697,10 @@ impl Vehicle {
             self.say(t_s, Severity::Error, e.to_string());
             return Err(e);
         }
-        if mode == Mode::Auto && !self.mission.iter().any(MissionItem::is_nav) {
+        if mode == Mode::Auto
+            && self.active_trajectory.is_none()
+            && !self.mission.iter().any(MissionItem::is_nav)
+        {
             let e = VehicleError::Denied("Mode change to AUTO failed: no mission".into());
             self.say(t_s, Severity::Error, e.to_string());
             return Err(e);
@@ -703,6 +727,7 @@ impl Vehicle {
 
     /// MISSION_START: AUTO from the first item (or `first` when given).
     pub fn start_mission(&mut self, t_s: f64, first: Option<u16>) -> Result<(), VehicleError> {
+        self.active_trajectory = None;
         if let Some(seq) = first {
             self.set_current(t_s, seq)?;
         } else {
@@ -853,6 +878,7 @@ impl Vehicle {
         let n = items.len();
         match mission_type {
             MissionType::Mission => {
+                self.active_trajectory = None;
                 self.mission = items;
                 self.run = MissionRun::default();
                 self.mission_version = self.mission_version.wrapping_add(1);
@@ -915,6 +941,7 @@ impl Vehicle {
             }
             .into());
         }
+        self.active_trajectory = None;
         self.run = MissionRun {
             current: seq,
             started: self.run.started,
@@ -952,6 +979,71 @@ impl Vehicle {
     /// Number of accepted mission uploads (changes whenever the mission does).
     pub fn mission_version(&self) -> u32 {
         self.mission_version
+    }
+
+    // ----- REST trajectories -------------------------------------------------
+
+    /// Speed and acceleration limits REST trajectories are checked against:
+    /// SPEED_MAX and 80 % of the hull's acceleration ceiling
+    /// ([`Limits::ceiling_of`]), leaving a control margin.
+    pub fn trajectory_limits(&self) -> Limits {
+        let ceiling = Limits::ceiling_of(&self.model);
+        Limits {
+            max_speed_m_s: self.p("SPEED_MAX").min(ceiling.max_speed_m_s),
+            max_accel_m_s2: 0.8 * ceiling.max_accel_m_s2,
+        }
+    }
+
+    /// Validates `spec` against the origin and [`Self::trajectory_limits`]
+    /// and stores it as pending; what is being tracked is not disturbed.
+    pub fn upload_trajectory(
+        &mut self,
+        t_s: f64,
+        spec: TrajectorySpec,
+    ) -> Result<(), GuidanceError> {
+        spec.build(&self.trajectory_limits(), Some(self.origin))?;
+        self.say(
+            t_s,
+            Severity::Info,
+            format!("Trajectory uploaded: {}", spec.kind()),
+        );
+        self.pending_trajectory = Some(spec);
+        self.trajectory_revision += 1;
+        Ok(())
+    }
+
+    /// Makes the pending trajectory the active one, t = 0 now, tracked in
+    /// AUTO (switching to AUTO; needs a position estimate).
+    pub fn start_trajectory(&mut self, t_s: f64) -> Result<(), VehicleError> {
+        let Some(spec) = self.pending_trajectory.clone() else {
+            return Err(VehicleError::Denied("no trajectory uploaded".into()));
+        };
+        if !self.position_ok() {
+            let e = VehicleError::NotNow("trajectory start failed: no position estimate".into());
+            self.say(t_s, Severity::Error, e.to_string());
+            return Err(e);
+        }
+        self.pending_trajectory = None;
+        self.active_trajectory = Some(spec);
+        self.trajectory_revision += 1;
+        self.enter_mode(t_s, Mode::Auto);
+        self.say(t_s, Severity::Info, "Trajectory started");
+        Ok(())
+    }
+
+    /// The uploaded, not yet started REST trajectory.
+    pub fn pending_trajectory(&self) -> Option<&TrajectorySpec> {
+        self.pending_trajectory.as_ref()
+    }
+
+    /// The started REST trajectory (tracked while in AUTO).
+    pub fn active_trajectory(&self) -> Option<&TrajectorySpec> {
+        self.active_trajectory.as_ref()
+    }
+
+    /// Increases with every trajectory upload or start.
+    pub fn trajectory_revision(&self) -> u64 {
+        self.trajectory_revision
     }
 
     // ----- status ----------------------------------------------------------
@@ -1191,6 +1283,10 @@ impl Vehicle {
                 Box::new(HoldPoint(*point_m)) as Box<dyn Reference>,
                 Vec::new(),
             )),
+            PlanKind::Trajectory { spec } => spec
+                .build(&self.trajectory_limits(), Some(self.origin))
+                .ok()
+                .map(|r| (r, Vec::new())),
             PlanKind::Path { start_m, targets } => {
                 let pts: Vec<Vector2<f64>> = targets.iter().map(|t| t.pos_m).collect();
                 let speeds: Vec<f64> = targets.iter().map(|t| t.speed_m_s).collect();
@@ -1215,6 +1311,7 @@ impl Vehicle {
                         (targets.last().map_or(*start_m, |t| t.pos_m), targets.len())
                     }
                     PlanKind::Hold { point_m } => (*point_m, 0),
+                    PlanKind::Trajectory { .. } => (self.current_pos().unwrap_or_default(), 0),
                 };
                 (
                     kind,
@@ -1302,6 +1399,10 @@ impl Vehicle {
     /// (or the end). DO_CHANGE_SPEED items inside the run set the speed of
     /// the legs after them, so the path does not stop for them.
     fn build_auto_plan(&mut self, t_s: f64, start: Vector2<f64>) {
+        if let Some(spec) = self.active_trajectory.clone() {
+            self.set_plan(t_s, PlanKind::Trajectory { spec });
+            return;
+        }
         self.run.started = true;
         if self.run.complete || self.run.loiter_until_s.is_some() {
             self.set_plan(t_s, PlanKind::Hold { point_m: start });

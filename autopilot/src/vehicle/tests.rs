@@ -557,3 +557,60 @@ fn handle_is_shared() {
         .unwrap();
     assert_eq!(h.lock().mode(), Mode::Hold);
 }
+
+fn line_spec(to_north_m: f64) -> TrajectorySpec {
+    serde_json::from_value(serde_json::json!({
+        "kind": "line",
+        "from": {"north": 0.0, "east": 0.0},
+        "to": {"north": to_north_m, "east": 0.0},
+        "speed_m_s": 1.0
+    }))
+    .unwrap()
+}
+
+#[test]
+fn rest_trajectory_pending_does_not_disturb_then_start_tracks_in_auto() {
+    let mut v = vehicle();
+    v.arm(0.0, false).unwrap();
+    v.set_mode(0.0, Mode::Loiter).unwrap();
+    v.observe(0.0, &healthy_at(0.0, 0.0));
+    v.upload_trajectory(1.0, line_spec(20.0)).unwrap();
+    v.observe(1.0, &healthy_at(0.0, 0.0));
+    assert_eq!(v.mode(), Mode::Loiter, "upload alone changes nothing");
+    assert!(v.reference_at(5.0).unwrap().pos_m.norm() < 1e-9);
+    v.start_trajectory(2.0).unwrap();
+    assert_eq!(v.mode(), Mode::Auto);
+    v.observe(2.0, &healthy_at(0.0, 0.0));
+    let r = v.reference_at(40.0).unwrap();
+    assert!(
+        (r.pos_m - Vector2::new(20.0, 0.0)).norm() < 1e-6,
+        "line end after 38 s: {:?}",
+        r.pos_m
+    );
+    assert!(v.pending_trajectory().is_none());
+    assert_eq!(v.trajectory_revision(), 2);
+}
+
+#[test]
+fn rest_trajectory_over_limit_refused() {
+    let mut v = vehicle();
+    let mut spec = serde_json::to_value(line_spec(20.0)).unwrap();
+    spec["speed_m_s"] = serde_json::json!(10.0);
+    let spec: TrajectorySpec = serde_json::from_value(spec).unwrap();
+    assert!(v.upload_trajectory(0.0, spec).is_err());
+    assert!(v.pending_trajectory().is_none());
+}
+
+#[test]
+fn mission_start_takes_over_from_rest_trajectory() {
+    let mut v = vehicle();
+    v.replace_mission(0.0, MissionType::Mission, vec![wp_ne(0.0, 10.0)])
+        .unwrap();
+    v.upload_trajectory(0.0, line_spec(20.0)).unwrap();
+    v.start_trajectory(0.0).unwrap();
+    v.start_mission(0.0, None).unwrap();
+    assert!(v.active_trajectory().is_none());
+    v.arm(0.0, false).unwrap();
+    fly(&mut v, 0.0, 60.0, 0.1);
+    assert_eq!(reached(&v), vec![0]);
+}
