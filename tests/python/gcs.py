@@ -40,9 +40,10 @@ class Timeout(AssertionError):
 def usv_bin():
     """The binary under test: $USV_BIN, else target/debug/usv."""
     p = os.environ.get("USV_BIN") or str(REPO / "target" / "debug" / "usv")
-    if not Path(p).is_file():
-        raise FileNotFoundError(f"usv binary not found at {p}: build it with `cargo build -p usv` or set USV_BIN")
-    return p
+    path = Path(p).resolve()  # the process runs in a temp folder: no relative paths
+    if not path.is_file():
+        raise FileNotFoundError(f"usv binary not found at {path}: build it with `cargo build -p usv` or set USV_BIN")
+    return str(path)
 
 
 def offset(lat, lon, north_m, east_m):
@@ -75,8 +76,12 @@ class Sitl:
         args += list(extra)
         (self.dir / "command.txt").write_text(" ".join(args) + "\n")
         self.stderr = open(self.dir / "usv.stderr", "wb")
+        env = dict(os.environ)
+        # Run folder (.tlog, truth CSV) and parameter file inside the temp folder.
+        env["USV_RUN_DIR"] = str(self.dir / "run")
+        env["USV_PARAM_FILE"] = str(self.dir / "params.parm")
         self.proc = subprocess.Popen(
-            args, cwd=self.dir, stdin=subprocess.DEVNULL, stdout=self.stderr, stderr=self.stderr
+            args, cwd=self.dir, env=env, stdin=subprocess.DEVNULL, stdout=self.stderr, stderr=self.stderr
         )
 
     def alive(self):
@@ -92,8 +97,8 @@ class Sitl:
     def files(self, suffix):
         return sorted(p for p in self.dir.rglob(f"*{suffix}") if p.is_file())
 
-    def stop(self, keep=False):
-        """SIGTERM (so it can close its logs), then SIGKILL after 10 s."""
+    def terminate(self):
+        """SIGTERM (so it can flush and close its logs), then SIGKILL after 10 s."""
         if self.proc.poll() is None:
             self.proc.send_signal(signal.SIGTERM)
             try:
@@ -101,6 +106,11 @@ class Sitl:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait(timeout=10)
+        return self.proc.returncode
+
+    def stop(self, keep=False):
+        """Ends the process and removes the temp folder (unless keep)."""
+        self.terminate()
         self.stderr.close()
         if not keep:
             shutil.rmtree(self.dir, ignore_errors=True)

@@ -130,3 +130,29 @@ def test_mission_flight_like_qgroundcontrol(qgc):
     ack = gcs.m.arducopter_disarm() or gcs.command_ack(mav.MAV_CMD_COMPONENT_ARM_DISARM)
     assert ack.result == mav.MAV_RESULT_ACCEPTED, "disarm accepted"
     gcs.wait_armed(False)
+
+
+
+def test_session_tlog_replays_in_pymavlink(qgc):
+    """Every session is logged as a .tlog that pymavlink (like QGroundControl
+    and MAVProxy) replays: it holds the vehicle's HEARTBEATs and the answers
+    to our commands."""
+    gcs, sitl = qgc
+    gcs.wait_sim(5.0)
+    ack = gcs.command_long(mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+    assert ack.result == mav.MAV_RESULT_ACCEPTED, "REQUEST_MESSAGE accepted"
+    gcs.wait_sim(2.0)
+    sitl.terminate()
+    tlogs = sitl.files(".tlog")
+    assert tlogs, f"the run folder holds a .tlog (found {[p.name for p in sitl.files('')]})"
+    log = mavutil.mavlink_connection(str(tlogs[0]))
+    counts = {}
+    while True:
+        m = log.recv_match()
+        if m is None:
+            break
+        counts[m.get_type()] = counts.get(m.get_type(), 0) + 1
+    print(f"tlog {tlogs[0].name}: {sum(counts.values())} messages, {sorted(counts)}")
+    assert counts.get("HEARTBEAT", 0) >= 5, "the .tlog holds the vehicle's 1 Hz HEARTBEATs"
+    assert counts.get("COMMAND_ACK", 0) >= 1, "the .tlog holds the COMMAND_ACK sent to us"
+    assert counts.get("AUTOPILOT_VERSION", 0) >= 1, "the .tlog holds the requested AUTOPILOT_VERSION"

@@ -388,6 +388,10 @@ impl Sitl {
             .stdout(Stdio::from(stdout))
             .stderr(Stdio::from(stderr))
             .kill_on_drop(true);
+        // The run folder and parameter file inside the temp folder, so runs
+        // never share state (the product documents both variables).
+        cmd.env("USV_RUN_DIR", dir_path.join("run"));
+        cmd.env("USV_PARAM_FILE", dir_path.join("params.parm"));
         for (k, v) in &opts.env {
             cmd.env(k, v);
         }
@@ -428,6 +432,16 @@ impl Sitl {
     /// The temp folder the process runs in (its cwd: run folder, logs).
     pub fn dir(&self) -> &Path {
         &self.dir_path
+    }
+
+    /// The run folder (`$USV_RUN_DIR`): .tlog, truth CSV, usv.log.
+    pub fn run_dir(&self) -> PathBuf {
+        self.dir_path.join("run")
+    }
+
+    /// The parameter file (`$USV_PARAM_FILE`).
+    pub fn param_file(&self) -> PathBuf {
+        self.dir_path.join("params.parm")
     }
 
     /// The options it was started with.

@@ -160,6 +160,7 @@ async fn four_waypoint_mission_reaches_every_item_in_order_and_ends_at_the_last(
         .await
         .expect("AUTO accepted with a mission");
     let t_auto = sitl.sim_time_s().expect("vehicle time known");
+    let wall_auto = std::time::Instant::now();
 
     // Path length and a timeout from it: twice the time at WP_SPEED plus 60 s.
     let mut length = start.distance_m(wps[0]);
@@ -203,6 +204,13 @@ async fn four_waypoint_mission_reaches_every_item_in_order_and_ends_at_the_last(
         next += 1;
     }
     let t_end = sitl.sim_time_s().expect("vehicle time");
+    let wall_s = wall_auto.elapsed().as_secs_f64();
+    println!(
+        "lockstep speed: {:.1} s simulated in {wall_s:.2} s wall = {:.1}x (asked --speedup {})",
+        t_end - t_auto,
+        (t_end - t_auto) / wall_s.max(1e-9),
+        sitl.options().speedup
+    );
     // Station keeping at the last waypoint after the mission (MIS_DONE_BEHAV Loiter-like).
     sitl.wait_sim(15.0).await.expect("15 s of station keeping");
     let last = *wps.last().expect("four waypoints");
@@ -217,9 +225,10 @@ async fn four_waypoint_mission_reaches_every_item_in_order_and_ends_at_the_last(
     );
     sitl.disarm().await.expect("disarm accepted");
 
-    // Cross-track error along the flown legs, from the plant's truth.
-    if let Some(csv) = find_file(sitl.dir(), "truth.csv").or_else(|| find_file(sitl.dir(), ".csv"))
-    {
+    // Cross-track error along the flown legs, from the plant's truth (the
+    // process is stopped first so the CSV is flushed).
+    sitl.terminate(std::time::Duration::from_secs(10)).await;
+    if let Some(csv) = find_file(&sitl.run_dir(), "truth.csv").or_else(|| find_file(&sitl.run_dir(), ".csv")) {
         let truth = read_truth_csv(&csv).expect("truth CSV parses");
         let mut pts = vec![home.ne_to(start)];
         pts.extend(wps.iter().map(|w| home.ne_to(*w)));
