@@ -65,6 +65,19 @@ impl Default for WorldConfig {
 }
 
 impl WorldConfig {
+    /// The paper's simulation world (sec. 5.1): ideal thrusters (no limits,
+    /// no lag), tau_d of eq. 49, no current, wind, waves or shore.
+    pub fn paper() -> Self {
+        Self {
+            thrusters: ThrusterParams::ideal(),
+            environment: EnvironmentConfig {
+                prescribed: crate::environment::PrescribedConfig::paper_eq49(),
+                ..Default::default()
+            },
+            ..Default::default()
+        }
+    }
+
     /// Checks every section; the error names the field with its section path
     /// (e.g. `hull.rigid_mass_kg`).
     pub fn validate(&self) -> Result<(), PhysicsError> {
@@ -138,6 +151,20 @@ mod tests {
         assert_eq!(c.seed, 42);
         assert_eq!(c.environment.current.speed_m_s, 0.3);
         assert_eq!(c.shore.polygon[0].name, "pier");
+    }
+
+    #[test]
+    fn paper_world_is_valid_and_ideal() {
+        let c = WorldConfig::paper();
+        c.validate().unwrap();
+        assert!(c.thrusters.ideal);
+        assert_eq!(c.environment.prescribed.amplitude, [0.01; 3]);
+    }
+
+    #[test]
+    fn plant_can_move_to_another_thread() {
+        fn is_send<T: Send>() {}
+        is_send::<crate::Plant>();
     }
 
     #[test]

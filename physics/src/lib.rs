@@ -20,6 +20,8 @@
 //! clockwise, body u forward, v starboard, r to starboard. F1 = left (port),
 //! F2 = right (starboard). SI units, f64.
 
+#![deny(missing_docs)]
+
 pub mod config;
 pub mod environment;
 pub mod error;

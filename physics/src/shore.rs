@@ -335,6 +335,24 @@ mod tests {
     }
 
     #[test]
+    fn map_file_loads_and_missing_file_names_the_path() {
+        let path = std::env::temp_dir().join(format!("physics-shore-{}.toml", std::process::id()));
+        std::fs::write(
+            &path,
+            "[[polyline]]\nname = \"quay\"\npoints = [[0.0, 0.0], [5.0, 0.0]]\n",
+        )
+        .unwrap();
+        let m = ShoreMap::from_file(&path).unwrap();
+        std::fs::remove_file(&path).unwrap();
+        assert_eq!(m.polyline[0].name, "quay");
+        let e = ShoreMap::from_file("/nonexistent/shore.toml").unwrap_err();
+        assert!(
+            matches!(&e, PhysicsError::Io { path, .. } if path == "/nonexistent/shore.toml"),
+            "{e}"
+        );
+    }
+
+    #[test]
     fn collinear_polygon_is_rejected_as_zero_area() {
         assert!(
             triangulate(&[[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]])
