@@ -1,0 +1,200 @@
+//! The parameter file: every parameter's value, persisted so a restart keeps
+//! what the ground station set.
+//!
+//! Format: one `NAME VALUE` per line (what MAVProxy's `param save` writes and
+//! `param load` reads; `#` starts a comment). Written atomically: the new
+//! content goes to a temporary file in the same folder, is fsynced, then
+//! renamed over the old file and the folder fsynced, so a crash at any point
+//! leaves either the old or the new file, never a torn one.
+
+use std::collections::BTreeMap;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use thiserror::Error;
+
+/// Errors reading or writing the parameter file.
+#[derive(Debug, Error)]
+pub enum ParamFileError {
+    /// The file could not be read or written.
+    #[error("parameter file {path}: {source}")]
+    Io {
+        /// The path.
+        path: PathBuf,
+        /// The OS error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A line is not `NAME VALUE`.
+    #[error(
+        "parameter file {path}, line {line}: `{text}` is not `NAME VALUE` (a name of 1..=16 characters and a finite number)"
+    )]
+    Syntax {
+        /// The path.
+        path: PathBuf,
+        /// 1-based line number.
+        line: usize,
+        /// The offending line.
+        text: String,
+    },
+}
+
+/// Reads a parameter file. A missing file is an empty table.
+pub fn load(path: &Path) -> Result<BTreeMap<String, f32>, ParamFileError> {
+    let text = match std::fs::read_to_string(path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(BTreeMap::new()),
+        Err(source) => {
+            return Err(ParamFileError::Io {
+                path: path.to_path_buf(),
+                source,
+            });
+        }
+    };
+    parse(&text, path)
+}
+
+/// Parses `NAME VALUE` lines (also `NAME,VALUE`, as ArduPilot's .parm files).
+pub fn parse(text: &str, path: &Path) -> Result<BTreeMap<String, f32>, ParamFileError> {
+    let mut out = BTreeMap::new();
+    for (i, raw) in text.lines().enumerate() {
+        let line = raw.split('#').next().unwrap_or("").trim();
+        if line.is_empty() {
+            continue;
+        }
+        let bad = || ParamFileError::Syntax {
+            path: path.to_path_buf(),
+            line: i + 1,
+            text: raw.to_string(),
+        };
+        let mut parts = line
+            .split(|c: char| c.is_whitespace() || c == ',')
+            .filter(|s| !s.is_empty());
+        let (Some(name), Some(value), None) = (parts.next(), parts.next(), parts.next()) else {
+            return Err(bad());
+        };
+        let value: f32 = value.parse().map_err(|_| bad())?;
+        if name.len() > 16 || !value.is_finite() {
+            return Err(bad());
+        }
+        out.insert(name.to_string(), value);
+    }
+    Ok(out)
+}
+
+/// Formats a table as `NAME VALUE` lines, sorted by name.
+pub fn format(params: &BTreeMap<String, f32>) -> String {
+    let mut s =
+        String::from("# usv parameters (NAME VALUE); written atomically by the autopilot\n");
+    for (k, v) in params {
+        // `{}` prints the shortest string that parses back to the same f32.
+        s.push_str(&format!("{k} {v}\n"));
+    }
+    s
+}
+
+/// Writes the table atomically (temp file + fsync + rename + fsync of the folder).
+pub fn save(path: &Path, params: &BTreeMap<String, f32>) -> Result<(), ParamFileError> {
+    let err = |source| ParamFileError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    std::fs::create_dir_all(&dir).map_err(err)?;
+    let file_name = path
+        .file_name()
+        .map_or_else(|| "params".into(), |n| n.to_string_lossy().into_owned());
+    let tmp = dir.join(format!(".{file_name}.tmp-{}", std::process::id()));
+    {
+        let mut f = std::fs::File::create(&tmp).map_err(err)?;
+        f.write_all(format(params).as_bytes()).map_err(err)?;
+        f.sync_all().map_err(err)?;
+    }
+    if let Err(e) = std::fs::rename(&tmp, path) {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(err(e));
+    }
+    // The rename itself is durable only once the folder is synced.
+    if let Ok(d) = std::fs::File::open(&dir) {
+        let _ = d.sync_all();
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn table() -> BTreeMap<String, f32> {
+        [
+            ("IDA_KD1".to_string(), 0.65f32),
+            ("FS_TIMEOUT".to_string(), 5.0),
+            ("WP_SPEED".to_string(), 1.1),
+        ]
+        .into_iter()
+        .collect()
+    }
+
+    #[test]
+    fn save_then_load_gives_the_same_values_bit_for_bit() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("params.parm");
+        save(&p, &table()).unwrap();
+        let back = load(&p).unwrap();
+        assert_eq!(back.len(), 3);
+        for (k, v) in table() {
+            assert_eq!(back[&k].to_bits(), v.to_bits(), "{k}");
+        }
+    }
+
+    #[test]
+    fn save_leaves_no_temporary_file_and_replaces_the_old_content() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("params.parm");
+        save(&p, &table()).unwrap();
+        let mut t = table();
+        t.insert("WP_SPEED".into(), 2.0);
+        save(&p, &t).unwrap();
+        assert_eq!(load(&p).unwrap()["WP_SPEED"], 2.0);
+        let names: Vec<_> = std::fs::read_dir(dir.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
+        assert_eq!(names.len(), 1, "left behind: {names:?}");
+    }
+
+    #[test]
+    fn a_crash_before_rename_keeps_the_old_file_intact() {
+        // Simulate the crash: a torn temp file exists next to the real one.
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("params.parm");
+        save(&p, &table()).unwrap();
+        std::fs::write(dir.path().join(".params.parm.tmp-999"), "IDA_KD1 0.").unwrap();
+        assert_eq!(load(&p).unwrap(), table());
+    }
+
+    #[test]
+    fn missing_file_is_an_empty_table() {
+        let dir = tempfile::tempdir().unwrap();
+        assert!(load(&dir.path().join("none")).unwrap().is_empty());
+    }
+
+    #[test]
+    fn bad_line_names_its_number() {
+        let e = parse("A 1\nB\n", Path::new("f")).unwrap_err();
+        assert!(matches!(e, ParamFileError::Syntax { line: 2, .. }), "{e}");
+        let e = parse("A nan\n", Path::new("f")).unwrap_err();
+        assert!(matches!(e, ParamFileError::Syntax { line: 1, .. }));
+    }
+
+    #[test]
+    fn mavproxy_and_ardupilot_forms_parse() {
+        let t = parse("# c\nA 1.5\nB,2\n  C\t3 # note\n", Path::new("f")).unwrap();
+        assert_eq!(t["A"], 1.5);
+        assert_eq!(t["B"], 2.0);
+        assert_eq!(t["C"], 3.0);
+    }
+}

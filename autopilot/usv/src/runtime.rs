@@ -1,0 +1,615 @@
+//! The fixed-rate autopilot loop, one code path for `usv sitl` and `usv run`.
+//!
+//! Each tick at t_k = k / LOOP_RATE_HZ on the injected [`Clock`]:
+//! 1. board events up to t_k go to the estimator (IMU predict, GNSS update);
+//!    in lockstep (SITL) the loop first waits for the board's end-of-tick
+//!    marker (ACTUATOR_OUTPUT_STATUS stamped >= t_k), so it sees exactly the
+//!    sensor frames up to t_k whatever the wall-clock speed;
+//! 2. the vehicle observes estimate, health, board liveness and the
+//!    controller's signals (failsafes, mission progress) and gives the
+//!    reference for t_k (`None` = neutral);
+//! 3. the pipeline runs observer -> IDA-PBC -> allocation;
+//! 4. the thrusts go to the board as SET_ACTUATOR_CONTROL_TARGET, stamped
+//!    with the tick's board time; the heartbeat (armed bit) once a second.
+//!
+//! Motors are neutral when disarmed or without a reference, when the board is
+//! silent for FS_BOARD_TMO or gone, and when the estimate is not healthy.
+//! A vanished board resets the estimator (its state is stale on replug).
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+
+use autopilot::nav::{GnssSample, ImuSample};
+use autopilot::pipeline::{Pipeline, PipelineConfig, PipelineError, StateSource, TickOutput};
+use autopilot::vehicle::{NavStatus, Observation, VehicleHandle};
+use mavlink_bridge::board::{BoardEvent, BoardLink, GnssReading, ImuReading, thrust_to_command};
+use serde::Serialize;
+use thiserror::Error;
+use tokio::sync::{mpsc, watch};
+
+use crate::clock::Clock;
+
+/// Errors that stop the loop from starting.
+#[derive(Debug, Error)]
+pub enum RuntimeError {
+    /// The control pipeline rejected its configuration.
+    #[error("control pipeline: {0}")]
+    Pipeline(#[from] PipelineError),
+    /// The loop rate is out of range.
+    #[error("LOOP_RATE_HZ = {0} is invalid: must be in [1, 1000] Hz")]
+    Rate(f64),
+}
+
+/// Fixed settings of the loop.
+#[derive(Debug, Clone)]
+pub struct LoopConfig {
+    /// Tick rate, Hz. Range [1, 1000]. Default 50.
+    pub rate_hz: f64,
+    /// Wait for the board's end-of-tick marker before each tick (SITL lockstep).
+    pub lockstep: bool,
+    /// Longest wait for that marker, wall s (only hit when the board is wedged).
+    pub barrier_timeout_s: f64,
+    /// Board silent for longer than this is "board lost" when FS_BOARD_TMO is not a parameter, s.
+    pub board_timeout_s: f64,
+    /// Forward thrust of one thruster at command 1.0 (nominal model), N.
+    pub thrust_fwd_max_n: f64,
+    /// Reverse thrust of one thruster at command -1.0 (nominal model), N.
+    pub thrust_rev_max_n: f64,
+}
+
+impl Default for LoopConfig {
+    fn default() -> Self {
+        Self {
+            rate_hz: 50.0,
+            lockstep: false,
+            barrier_timeout_s: 2.0,
+            board_timeout_s: 0.5,
+            thrust_fwd_max_n: 119.7,
+            thrust_rev_max_n: 66.7,
+        }
+    }
+}
+
+/// What the loop shares with the rest of the process.
+pub struct LoopIo {
+    /// The time base (wall or simulated).
+    pub clock: Arc<dyn Clock>,
+    /// The board link's command side.
+    pub board: BoardLink,
+    /// The board link's events.
+    pub events: mpsc::Receiver<BoardEvent>,
+    /// The vehicle shared with the ground-station and REST front ends.
+    pub vehicle: VehicleHandle,
+    /// SITL only: the plant's shore-contact counter (a collision sensor).
+    pub collisions: Option<Arc<AtomicU64>>,
+    /// Set to true to stop the loop.
+    pub shutdown: watch::Receiver<bool>,
+    /// Receives the latest tick for logging and dashboards.
+    pub status: Option<watch::Sender<LoopStatus>>,
+    /// Runs at the start of every tick with the tick time (scripted scenarios, tests).
+    pub hook: Option<TickHook>,
+}
+
+/// A function run at the start of every tick: `(t_s, vehicle)`.
+pub type TickHook = Box<dyn FnMut(f64, &mut autopilot::vehicle::Vehicle) + Send>;
+
+/// One tick, as published to loggers.
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct LoopStatus {
+    /// Tick time, s.
+    pub t_s: f64,
+    /// What the pipeline decided.
+    pub output: TickOutput,
+    /// Thrust sent [left, right], N (after the neutral rules).
+    pub thrust_n: [f64; 2],
+    /// Board alive this tick.
+    pub board_alive: bool,
+    /// Estimator healthy this tick.
+    pub nav_ok: bool,
+}
+
+/// Timing figures of a finished loop.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct LoopReport {
+    /// Ticks run.
+    pub ticks: u64,
+    /// Lockstep waits for the board's marker that timed out.
+    pub barrier_misses: u64,
+    /// Lockstep resynchronisations (the board waited at a tick the loop had passed).
+    pub resyncs: u64,
+    /// Ticks skipped because the loop fell more than one period behind (wall clock only).
+    pub overruns: u64,
+    /// Wake-up lateness (jitter) against the schedule, wall clock only, s.
+    pub jitter_s: Summary,
+    /// Compute time of one tick (pipeline and vehicle), s.
+    pub compute_s: Summary,
+    /// Simulated seconds per wall second over the whole run.
+    pub sim_speed: f64,
+}
+
+/// Order statistics of a sample.
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct Summary {
+    /// Number of samples.
+    pub n: usize,
+    /// Median.
+    pub median: f64,
+    /// 99th percentile.
+    pub p99: f64,
+    /// Largest.
+    pub max: f64,
+    /// Mean.
+    pub mean: f64,
+}
+
+impl Summary {
+    /// Statistics of `xs` (all zero when empty).
+    pub fn of(xs: &[f64]) -> Self {
+        if xs.is_empty() {
+            return Self::default();
+        }
+        let mut v = xs.to_vec();
+        v.sort_by(|a, b| a.total_cmp(b));
+        let q = |p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
+        Self {
+            n: v.len(),
+            median: q(0.5),
+            p99: q(0.99),
+            max: v[v.len() - 1],
+            mean: v.iter().sum::<f64>() / v.len() as f64,
+        }
+    }
+}
+
+const SAMPLES_MAX: usize = 200_000;
+
+/// Maps board timestamps (µs since board boot) onto the loop clock.
+#[derive(Debug, Clone, Copy)]
+struct BoardTime {
+    /// SITL: the board's clock is the simulated clock.
+    identical: bool,
+    /// Loop time minus board time, s: the smallest seen (least transport delay),
+    /// allowed to grow by 100 ppm of elapsed time to follow drift.
+    offset_s: Option<f64>,
+    last_update_s: f64,
+}
+
+impl BoardTime {
+    fn new(identical: bool) -> Self {
+        Self {
+            identical,
+            offset_s: None,
+            last_update_s: 0.0,
+        }
+    }
+    fn reset(&mut self) {
+        self.offset_s = None;
+    }
+    fn observe(&mut self, board_us: u64, now_s: f64) {
+        if self.identical {
+            return;
+        }
+        let sample = now_s - board_us as f64 * 1e-6;
+        let grown = self
+            .offset_s
+            .map(|o| o + 1e-4 * (now_s - self.last_update_s).max(0.0));
+        self.offset_s = Some(grown.map_or(sample, |g| g.min(sample)));
+        self.last_update_s = now_s;
+    }
+    fn loop_time_s(self, board_us: u64) -> Option<f64> {
+        let b = board_us as f64 * 1e-6;
+        if self.identical {
+            Some(b)
+        } else {
+            self.offset_s.map(|o| b + o)
+        }
+    }
+    fn board_time_us(self, loop_s: f64) -> u64 {
+        let b = if self.identical {
+            loop_s
+        } else {
+            self.offset_s.map_or(0.0, |o| loop_s - o)
+        };
+        (b.max(0.0) * 1e6).round() as u64
+    }
+}
+
+struct State {
+    pipeline: Pipeline,
+    pipeline_config: PipelineConfig,
+    connected: bool,
+    board_rx_s: Option<f64>,
+    board_fault: bool,
+    marker_us: Option<u64>,
+    last_imu_arrival: Option<Instant>,
+    time: BoardTime,
+    nav_errors: u64,
+}
+
+impl State {
+    fn on_event(&mut self, ev: BoardEvent, now_s: f64) {
+        match ev {
+            BoardEvent::Connected => {
+                tracing::info!(t_s = now_s, "board connected");
+                self.connected = true;
+                self.time.reset();
+            }
+            BoardEvent::Disconnected { reason } => {
+                tracing::warn!(t_s = now_s, %reason, "board lost: motors neutral, estimator reset until the board is back");
+                self.connected = false;
+                self.marker_us = None;
+                self.board_rx_s = None;
+                self.last_imu_arrival = None;
+                self.reset_pipeline();
+            }
+            BoardEvent::Imu(r, at) => {
+                self.heard(r.time_usec, now_s);
+                self.last_imu_arrival = Some(at);
+                if let Some(s) = self.imu_sample(&r)
+                    && let Err(e) = self.pipeline.on_imu(&s)
+                {
+                    self.nav_error("IMU", &e);
+                }
+            }
+            BoardEvent::Gnss(g) => {
+                self.heard(g.time_usec, now_s);
+                if let Some(s) = self.gnss_sample(&g)
+                    && let Err(e) = self.pipeline.on_gnss(&s)
+                {
+                    self.nav_error("GNSS", &e);
+                }
+            }
+            BoardEvent::Applied(a) => {
+                self.heard(a.time_usec, now_s);
+                self.marker_us = Some(self.marker_us.map_or(a.time_usec, |m| m.max(a.time_usec)));
+            }
+            BoardEvent::Heartbeat(h) => {
+                self.board_rx_s = Some(now_s);
+                if h.fault != self.board_fault {
+                    tracing::warn!(fault = h.fault, "board reports a fault state change");
+                }
+                self.board_fault = h.fault;
+            }
+        }
+    }
+
+    fn heard(&mut self, board_us: u64, now_s: f64) {
+        self.board_rx_s = Some(now_s);
+        self.time.observe(board_us, now_s);
+    }
+
+    fn nav_error(&mut self, what: &str, e: &dyn std::fmt::Display) {
+        self.nav_errors += 1;
+        if self.nav_errors <= 10 || self.nav_errors.is_multiple_of(1000) {
+            tracing::debug!(error = %e, count = self.nav_errors, "{what} sample refused by the estimator");
+        }
+    }
+
+    fn reset_pipeline(&mut self) {
+        match Pipeline::new(self.pipeline_config.clone()) {
+            Ok(p) => self.pipeline = p,
+            Err(e) => {
+                // Cannot happen: the same configuration built the first one.
+                tracing::error!(error = %e, "pipeline rebuild failed; keeping the old one, reset");
+                self.pipeline.reset();
+            }
+        }
+    }
+
+    fn imu_sample(&self, r: &ImuReading) -> Option<ImuSample> {
+        Some(ImuSample {
+            time_s: self.time.loop_time_s(r.time_usec)?,
+            gyro_z_rad_s: r.yaw_rate_rad_s,
+            accel_fwd_m_s2: r.accel_x_m_s2,
+            accel_stbd_m_s2: r.accel_y_m_s2,
+        })
+    }
+
+    fn gnss_sample(&self, g: &GnssReading) -> Option<GnssSample> {
+        let (north_m, east_m) = (g.north_m?, g.east_m?);
+        Some(GnssSample {
+            time_s: self.time.loop_time_s(g.time_usec)?,
+            north_m,
+            east_m,
+            // A receiver that does not say is treated as a plain 3D fix.
+            horizontal_accuracy_m: g.h_acc_m.unwrap_or(2.5),
+            velocity_ne_m_s: g.vel_north_m_s.zip(g.vel_east_m_s).map(|(n, e)| [n, e]),
+            speed_accuracy_m_s: g.speed_acc_m_s.unwrap_or(0.5),
+            heading_rad: g.yaw_rad,
+        })
+    }
+}
+
+fn vehicle_health(p: &Pipeline, t_s: f64) -> (NavStatus, bool, Option<autopilot::VesselState>) {
+    let h = p.nav_health(t_s);
+    let est = p.estimator().estimate(t_s);
+    (
+        NavStatus::from_nav(h, est.as_ref()),
+        h.is_ok(),
+        est.map(|e| e.state),
+    )
+}
+
+/// Runs the loop until `io.shutdown` turns true.
+pub async fn run(
+    config: LoopConfig,
+    pipeline_config: PipelineConfig,
+    mut io: LoopIo,
+) -> Result<LoopReport, RuntimeError> {
+    if !(config.rate_hz.is_finite() && (1.0..=1000.0).contains(&config.rate_hz)) {
+        return Err(RuntimeError::Rate(config.rate_hz));
+    }
+    pipeline_config.validate()?;
+    let dt = 1.0 / config.rate_hz;
+    let mut st = State {
+        pipeline: Pipeline::new(pipeline_config.clone())?,
+        pipeline_config,
+        connected: false,
+        board_rx_s: None,
+        board_fault: false,
+        marker_us: None,
+        last_imu_arrival: None,
+        time: BoardTime::new(io.clock.is_simulated()),
+        nav_errors: 0,
+    };
+    let clock = io.clock.clone();
+    let simulated = clock.is_simulated();
+    let mut report = LoopReport::default();
+    let mut jitter = Vec::new();
+    let mut compute = Vec::new();
+    let mut k: u64 = (clock.now_s() / dt).ceil() as u64;
+    let mut next_heartbeat_s = f64::NEG_INFINITY;
+    let mut last_thrust = [0.0f64; 2];
+    let mut last_sent_us: Option<u64> = None;
+    let mut last_signals: Option<TickOutput> = None;
+    let mut collisions_seen = io
+        .collisions
+        .as_ref()
+        .map_or(0, |c| c.load(Ordering::Relaxed));
+    let wall0 = Instant::now();
+    let sim0 = clock.now_s();
+    tracing::info!(
+        rate_hz = config.rate_hz,
+        lockstep = config.lockstep,
+        simulated,
+        "autopilot loop running"
+    );
+
+    'ticks: loop {
+        let t = k as f64 * dt;
+        // 1a. Wait for the tick time, feeding board events meanwhile.
+        {
+            let sleep = clock.sleep_until(t);
+            tokio::pin!(sleep);
+            let t_us = (t * 1e6).round() as u64;
+            loop {
+                tokio::select! {
+                    biased;
+                    _ = io.shutdown.changed() => break 'ticks,
+                    ev = io.events.recv() => match ev {
+                        Some(ev) => st.on_event(ev, clock.now_s()),
+                        None => break 'ticks,
+                    },
+                    _ = &mut sleep => break,
+                }
+                // Lockstep resync: the board waits at an earlier tick than
+                // ours (it came up, or came back, after we passed it). Answer
+                // that tick with neutral so both sides meet again.
+                if config.lockstep
+                    && st.connected
+                    && let Some(m) = st.marker_us
+                    && m < t_us
+                    && last_sent_us.is_none_or(|s| s < m)
+                {
+                    io.board.send_motors(m, 0.0, 0.0, None);
+                    last_sent_us = Some(m);
+                    report.resyncs += 1;
+                }
+            }
+        }
+        if !simulated {
+            jitter.push(clock.now_s() - t);
+        }
+        // 1b. Lockstep: everything the board sent up to t.
+        if config.lockstep && st.connected {
+            let target_us = (t * 1e6).round() as u64;
+            let deadline =
+                tokio::time::Instant::now() + Duration::from_secs_f64(config.barrier_timeout_s);
+            while st.connected && st.marker_us.is_none_or(|m| m < target_us) {
+                tokio::select! {
+                    biased;
+                    _ = io.shutdown.changed() => break 'ticks,
+                    ev = io.events.recv() => match ev {
+                        Some(ev) => st.on_event(ev, clock.now_s()),
+                        None => break 'ticks,
+                    },
+                    _ = tokio::time::sleep_until(deadline) => {
+                        report.barrier_misses += 1;
+                        break;
+                    }
+                }
+            }
+        }
+        // Anything else already queued (real time: the newest samples).
+        while let Ok(ev) = io.events.try_recv() {
+            st.on_event(ev, clock.now_s());
+        }
+        let started = Instant::now();
+        if let Some(h) = io.hook.as_mut() {
+            io.vehicle.with(|v| h(t, v));
+        }
+
+        // 2. The vehicle sees this tick's situation and says what to track.
+        let board_timeout_s = io
+            .vehicle
+            .with(|v| v.param_get("FS_BOARD_TMO"))
+            .map(f64::from)
+            .filter(|x| x.is_finite() && *x > 0.0)
+            .unwrap_or(config.board_timeout_s);
+        let board_alive = st.connected
+            && !st.board_fault
+            && st.board_rx_s.is_some_and(|r| t - r <= board_timeout_s);
+        let (nav, nav_ok, estimate) = vehicle_health(&st.pipeline, t);
+        let collision = match &io.collisions {
+            Some(c) => {
+                let n = c.load(Ordering::Relaxed);
+                let hit = n > collisions_seen;
+                collisions_seen = n;
+                hit
+            }
+            None => false,
+        };
+        let obs = Observation {
+            estimate,
+            nav,
+            board_alive,
+            thrust_n: last_thrust,
+            tracking_error_m: last_signals
+                .filter(|o| !o.neutral)
+                .map(|o| o.control.tracking_error_m),
+            disturbance_n: last_signals.map(|o| o.disturbance_n),
+            hd_j: last_signals.filter(|o| !o.neutral).map(|o| o.control.hd_j),
+            collision,
+        };
+        let (reference, armed, params_changed) = io.vehicle.with(|v| {
+            v.observe(t, &obs);
+            let changed = *v.params() != st.pipeline_config.params;
+            (
+                v.reference_at(t),
+                v.armed(),
+                changed.then(|| v.params().clone()),
+            )
+        });
+        // New gains rebuild the pipeline, which also restarts the estimator:
+        // done only while disarmed (a running mission keeps its gains).
+        if let Some(mut p) = params_changed
+            && !armed
+        {
+            if p.loop_rate_hz != config.rate_hz {
+                tracing::warn!(
+                    asked = p.loop_rate_hz,
+                    running = config.rate_hz,
+                    "LOOP_RATE_HZ takes effect at the next start"
+                );
+                p.loop_rate_hz = config.rate_hz;
+            }
+            let next = PipelineConfig {
+                params: p,
+                ..st.pipeline_config.clone()
+            };
+            match next.validate().and_then(|_| Pipeline::new(next.clone())) {
+                Ok(pl) => {
+                    tracing::info!(t_s = t, "parameters changed: control pipeline rebuilt");
+                    st.pipeline = pl;
+                    st.pipeline_config = next;
+                }
+                Err(e) => {
+                    tracing::warn!(error = %e, "parameter change not applied to the pipeline");
+                    // Do not retry every tick: remember the refused set.
+                    st.pipeline_config.params = next.params;
+                }
+            }
+        }
+
+        // 3. Control.
+        let reference = if board_alive && nav_ok {
+            reference
+        } else {
+            None
+        };
+        let out = st.pipeline.tick(t, dt, StateSource::Estimator, reference);
+        let thrust = if out.neutral || reference.is_none() {
+            [0.0, 0.0]
+        } else {
+            [out.left_n, out.right_n]
+        };
+
+        // 4. To the board.
+        if st.connected {
+            let cl = thrust_to_command(thrust[0], config.thrust_fwd_max_n, config.thrust_rev_max_n);
+            let cr = thrust_to_command(thrust[1], config.thrust_fwd_max_n, config.thrust_rev_max_n);
+            let stamp = st.time.board_time_us(t);
+            io.board
+                .send_motors(stamp, cl, cr, st.last_imu_arrival.take());
+            last_sent_us = Some(stamp);
+            if t >= next_heartbeat_s {
+                io.board.send_heartbeat(armed);
+                next_heartbeat_s = t + 1.0;
+            }
+        }
+        compute.push(started.elapsed().as_secs_f64());
+        if compute.len() > SAMPLES_MAX {
+            compute.drain(..SAMPLES_MAX / 2);
+            jitter.drain(..jitter.len().min(SAMPLES_MAX / 2));
+        }
+        last_thrust = thrust;
+        last_signals = Some(out);
+        if let Some(s) = &io.status {
+            let _ = s.send(LoopStatus {
+                t_s: t,
+                output: out,
+                thrust_n: thrust,
+                board_alive,
+                nav_ok,
+            });
+        }
+        report.ticks += 1;
+        k += 1;
+        // Real time: if the loop fell a whole period behind, skip ticks instead of bursting.
+        if !simulated {
+            let behind = (clock.now_s() / dt).floor() as u64;
+            if behind > k {
+                report.overruns += behind - k;
+                k = behind;
+            }
+        }
+    }
+    report.jitter_s = Summary::of(&jitter);
+    report.compute_s = Summary::of(&compute);
+    let wall = wall0.elapsed().as_secs_f64();
+    report.sim_speed = if wall > 0.0 {
+        (clock.now_s() - sim0) / wall
+    } else {
+        0.0
+    };
+    tracing::info!(
+        ticks = report.ticks,
+        barrier_misses = report.barrier_misses,
+        overruns = report.overruns,
+        "autopilot loop stopped"
+    );
+    Ok(report)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn summary_of_known_sample() {
+        let xs: Vec<f64> = (1..=100).map(f64::from).collect();
+        let s = Summary::of(&xs);
+        assert_eq!(s.n, 100);
+        assert!((s.median - 50.5).abs() <= 0.5);
+        assert!((s.p99 - 99.0).abs() <= 1.0);
+        assert_eq!(s.max, 100.0);
+    }
+
+    #[test]
+    fn board_time_follows_the_least_delayed_sample() {
+        let mut b = BoardTime::new(false);
+        b.observe(1_000_000, 11.003); // 3 ms transport delay
+        b.observe(1_100_000, 11.101); // 1 ms
+        let t = b.loop_time_s(1_200_000).unwrap();
+        assert!((t - 11.201).abs() < 1e-4, "{t}");
+        assert_eq!(b.board_time_us(11.201), 1_200_000);
+    }
+
+    #[test]
+    fn board_time_is_identity_in_sitl() {
+        let b = BoardTime::new(true);
+        assert_eq!(b.loop_time_s(2_500_000), Some(2.5));
+        assert_eq!(b.board_time_us(2.5), 2_500_000);
+    }
+}

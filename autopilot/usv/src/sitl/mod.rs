@@ -1,0 +1,675 @@
+//! `usv sitl` and `usv run`: the composition root of the autopilot service.
+//!
+//! Both build the same pieces: vehicle (parameters reloaded from the
+//! parameter file), board link, ground-station server, the fixed-rate loop,
+//! logs. `sitl` adds the board emulator that owns the physics plant and
+//! drives the simulated clock; `run` uses the wall clock and a real port.
+
+use std::collections::BTreeMap;
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Duration;
+
+use autopilot::geo::GeoPoint;
+use autopilot::pipeline::PipelineConfig;
+use autopilot::vehicle::{Vehicle, VehicleHandle};
+use mavlink_bridge::board::{BoardAddress, BoardLink, BoardLinkConfig, HomePoint};
+use mavlink_bridge::gcs::{GcsConfig, GcsServer};
+use physics::{BodyState, ShoreMap, WorldConfig};
+use tokio::sync::watch;
+
+use crate::board_emulator::{self, EmulatorConfig, EmulatorTransport, TruthRow};
+use crate::clock::{Clock, WallClock};
+use crate::config::{BoardLinkKind, UsvConfig, parse_home};
+use crate::logging::{self, TruthCsv};
+use crate::param_file;
+use crate::runtime::{self, LoopConfig, LoopIo, LoopReport, Summary};
+use crate::sim::CliError;
+use crate::{RunArgs, SitlArgs};
+
+/// Home when neither `--home` nor `[sitl] home` is given: the Aussenalster,
+/// Hamburg (open water, about 1.6 km x 0.6 km).
+pub const DEFAULT_HOME: [f64; 2] = [53.5650, 10.0050];
+
+/// Ground-station endpoints when no `--gcs` is given (ArduPilot SITL's habits).
+pub const DEFAULT_GCS: [&str; 2] = ["udpout:127.0.0.1:14550", "tcpin:127.0.0.1:5760"];
+
+/// The embedded harbour map (local North-East metres about home).
+pub const DEFAULT_MAP: &str = include_str!("harbour.toml");
+
+/// Environment variable naming the parameter file.
+pub const PARAM_FILE_ENV: &str = "USV_PARAM_FILE";
+
+/// Baud rate of the emulated serial link (the real board's default).
+pub const SITL_BAUD: u32 = 921_600;
+
+fn cfg_err(e: impl std::fmt::Display) -> CliError {
+    CliError::Config(e.to_string())
+}
+
+/// `usv sitl`.
+pub fn run_sitl(args: &SitlArgs) -> Result<(), CliError> {
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .map_err(|e| CliError::Run(format!("tokio runtime: {e}")))?;
+    rt.block_on(sitl_main(args))
+}
+
+/// `usv run`.
+pub fn run_real(args: &RunArgs) -> Result<(), CliError> {
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .map_err(|e| CliError::Run(format!("tokio runtime: {e}")))?;
+    rt.block_on(run_main(args))
+}
+
+/// `--speedup N`: N simulated seconds per wall second; 0, inf or >= 1e6
+/// mean as fast as possible (still lockstep).
+pub fn parse_speedup(x: f64) -> Result<Option<f64>, CliError> {
+    if x == 0.0 || x.is_infinite() && x > 0.0 || x >= 1e6 {
+        Ok(None)
+    } else if x.is_finite() && x > 0.0 {
+        Ok(Some(x))
+    } else {
+        Err(CliError::Usage(format!(
+            "--speedup {x}: must be > 0 (0 or inf = as fast as possible)"
+        )))
+    }
+}
+
+/// The default simulated world: calm harbour, RTK GNSS with dual-antenna
+/// heading (so the estimator aligns at rest), the embedded map.
+pub fn default_world(seed: u64) -> Result<WorldConfig, CliError> {
+    let mut w = WorldConfig { seed, ..WorldConfig::default() };
+    w.sensors.gnss.dual_antenna_heading = true;
+    w.shore = ShoreMap::from_toml_str(DEFAULT_MAP).map_err(cfg_err)?;
+    Ok(w)
+}
+
+/// Where the parameter file lives: `[log] param_file`, `$USV_PARAM_FILE`,
+/// `$USV_RUN_DIR/params.parm`, else `params.parm` next to the timestamped run folders.
+pub fn param_file_path(cfg: &UsvConfig, run_dir: &Path, runs_base: &Path) -> PathBuf {
+    if let Some(p) = &cfg.log.param_file {
+        return p.clone();
+    }
+    if let Some(p) = std::env::var_os(PARAM_FILE_ENV).filter(|p| !p.is_empty()) {
+        return PathBuf::from(p);
+    }
+    if cfg.log.run_dir.is_some()
+        || std::env::var_os(logging::RUN_DIR_ENV).is_some_and(|p| !p.is_empty())
+    {
+        return run_dir.join("params.parm");
+    }
+    runs_base.join("params.parm")
+}
+
+/// Builds the vehicle with parameters: defaults, then `[params]`, then the file.
+fn build_vehicle(
+    home: GeoPoint,
+    cfg: &UsvConfig,
+    param_path: &Path,
+) -> Result<(VehicleHandle, BTreeMap<String, f32>), CliError> {
+    let mut v = Vehicle::new(
+        home,
+        cfg.pipeline.params.clone(),
+        cfg.pipeline.model.clone(),
+    );
+    for (name, value) in &cfg.params {
+        if let Err(r) = v.param_set(0.0, name, *value) {
+            return Err(CliError::Config(format!(
+                "config [params] {name} = {value}: {}",
+                r.error
+            )));
+        }
+    }
+    let stored = param_file::load(param_path).map_err(cfg_err)?;
+    for (name, value) in &stored {
+        if let Err(r) = v.param_set(0.0, name, *value) {
+            tracing::warn!(file = %param_path.display(), %name, value, reason = %r.error, "stored parameter refused; keeping the default");
+        }
+    }
+    if !stored.is_empty() {
+        tracing::info!(file = %param_path.display(), count = stored.len(), "parameters reloaded");
+    }
+    let list: BTreeMap<String, f32> = v
+        .param_list()
+        .into_iter()
+        .map(|(k, x)| (k.to_string(), x))
+        .collect();
+    Ok((VehicleHandle::new(v), list))
+}
+
+/// Saves the parameters whenever they change (checked once a second, wall time).
+fn spawn_param_saver(
+    vehicle: VehicleHandle,
+    path: PathBuf,
+    mut last: BTreeMap<String, f32>,
+) -> tokio::task::JoinHandle<()> {
+    tokio::spawn(async move {
+        let mut every = tokio::time::interval(Duration::from_secs(1));
+        every.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+        loop {
+            every.tick().await;
+            let now: BTreeMap<String, f32> = vehicle
+                .with(|v| v.param_list())
+                .into_iter()
+                .map(|(k, x)| (k.to_string(), x))
+                .collect();
+            if now != last {
+                let (p, t) = (path.clone(), now.clone());
+                match tokio::task::spawn_blocking(move || param_file::save(&p, &t)).await {
+                    Ok(Ok(())) => {
+                        tracing::info!(file = %path.display(), "parameters saved");
+                        last = now;
+                    }
+                    Ok(Err(e)) => {
+                        tracing::error!(error = %e, "saving parameters failed; will retry")
+                    }
+                    Err(e) => tracing::error!(error = %e, "parameter saver task failed"),
+                }
+            }
+        }
+    })
+}
+
+fn endpoints(cli: &[String], cfg: &UsvConfig) -> Vec<String> {
+    if !cli.is_empty() {
+        cli.to_vec()
+    } else if !cfg.links.gcs.is_empty() {
+        cfg.links.gcs.clone()
+    } else {
+        DEFAULT_GCS.iter().map(|s| s.to_string()).collect()
+    }
+}
+
+/// `--http ADDR|off`: parsed always; the REST API is started by [`start_http`].
+fn parse_http(s: &str) -> Result<Option<SocketAddr>, CliError> {
+    if s.eq_ignore_ascii_case("off") {
+        return Ok(None);
+    }
+    s.parse().map(Some).map_err(|_| {
+        CliError::Usage(format!(
+            "--http {s}: expected HOST:PORT with a numeric host, or off"
+        ))
+    })
+}
+
+async fn start_gcs(
+    endpoints: &[String],
+    vehicle: &VehicleHandle,
+    clock: Arc<dyn Clock>,
+) -> Result<GcsServer, CliError> {
+    let c = clock.clone();
+    let config = GcsConfig {
+        clock: Some(Arc::new(move || c.now_s())),
+        ..GcsConfig::default()
+    };
+    GcsServer::spawn(endpoints, vehicle.clone(), config)
+        .await
+        .map_err(|e| CliError::Usage(format!("--gcs: {e}")))
+}
+
+/// The pipeline as the vehicle's parameters (file and `[params]` applied) say.
+fn pipeline_config(cfg: &UsvConfig, vehicle: &VehicleHandle) -> Result<PipelineConfig, CliError> {
+    let p = PipelineConfig {
+        params: vehicle.with(|v| v.params().clone()),
+        ..cfg.pipeline.clone()
+    };
+    p.validate().map_err(cfg_err)?;
+    Ok(p)
+}
+
+fn loop_config(cfg: &PipelineConfig, lockstep: bool) -> LoopConfig {
+    LoopConfig {
+        rate_hz: cfg.params.loop_rate_hz,
+        lockstep,
+        thrust_fwd_max_n: cfg.model.thrust_fwd_max_n,
+        thrust_rev_max_n: cfg.model.thrust_rev_max_n,
+        ..LoopConfig::default()
+    }
+}
+
+fn shutdown_on_signal() -> watch::Receiver<bool> {
+    let (tx, rx) = watch::channel(false);
+    tokio::spawn(async move {
+        let term = async {
+            #[cfg(unix)]
+            {
+                if let Ok(mut s) =
+                    tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
+                {
+                    s.recv().await;
+                    return;
+                }
+            }
+            std::future::pending::<()>().await
+        };
+        tokio::select! {
+            _ = tokio::signal::ctrl_c() => {}
+            _ = term => {}
+        }
+        tracing::info!("shutting down");
+        let _ = tx.send(true);
+    });
+    rx
+}
+
+/// Prints the timing figures and writes `timing.json` into the run folder.
+fn report_timing(run_dir: &Path, report: &LoopReport, board: &BoardLink) {
+    let lat: Vec<f64> = board
+        .stats()
+        .latencies_ns()
+        .iter()
+        .map(|&n| n as f64 * 1e-9)
+        .collect();
+    let latency = Summary::of(&lat);
+    let decode = board.stats().decode();
+    let json = serde_json::json!({
+        "loop": report,
+        "sensor_to_command_latency_s": latency,
+        "board_bad_frames": decode.bad_frames(),
+        "board_bytes_skipped": decode.bytes_skipped,
+        "board_frames_ok": decode.frames_ok,
+    });
+    eprintln!(
+        "usv: {} ticks, sim speed {:.1}x; sensor->command latency median {:.3} ms p99 {:.3} ms; jitter median {:.3} ms p99 {:.3} ms max {:.3} ms; tick compute median {:.3} ms; board bad frames {}",
+        report.ticks,
+        report.sim_speed,
+        latency.median * 1e3,
+        latency.p99 * 1e3,
+        report.jitter_s.median * 1e3,
+        report.jitter_s.p99 * 1e3,
+        report.jitter_s.max * 1e3,
+        report.compute_s.median * 1e3,
+        decode.bad_frames()
+    );
+    let _ = std::fs::write(
+        run_dir.join("timing.json"),
+        serde_json::to_string_pretty(&json).unwrap_or_default(),
+    );
+}
+
+/// Everything a SITL session is started from (the CLI flags, resolved).
+#[derive(Debug, Clone)]
+pub struct SitlOptions {
+    /// The configuration file's content.
+    pub cfg: UsvConfig,
+    /// Simulated seconds per wall second; `None` = as fast as possible.
+    pub speedup: Option<f64>,
+    /// Seed of the world.
+    pub seed: u64,
+    /// Home [lat, lon], deg.
+    pub home: [f64; 2],
+    /// Shore map file replacing the world's.
+    pub map: Option<PathBuf>,
+    /// Ground-station endpoints (may be empty).
+    pub gcs: Vec<String>,
+    /// REST address, `None` = off.
+    pub http: Option<SocketAddr>,
+    /// The run folder (already created).
+    pub run_dir: PathBuf,
+    /// The parameter file.
+    pub param_path: PathBuf,
+}
+
+/// A running SITL session.
+pub struct SitlSession {
+    /// The vehicle shared with the front ends.
+    pub vehicle: VehicleHandle,
+    /// The board emulator (clock, truth, unplug/replug).
+    pub emulator: board_emulator::EmulatorHandle,
+    /// The autopilot side of the board link.
+    pub board: BoardLink,
+    /// The ground-station server.
+    pub gcs: GcsServer,
+    /// Where the REST API listens, if on.
+    pub http: Option<SocketAddr>,
+    /// The board link address the autopilot opened.
+    pub board_addr: BoardAddress,
+    /// The loop's rate, Hz.
+    pub rate_hz: f64,
+    shutdown: watch::Sender<bool>,
+    main_loop: tokio::task::JoinHandle<Result<LoopReport, runtime::RuntimeError>>,
+    truth_task: tokio::task::JoinHandle<()>,
+    saver: tokio::task::JoinHandle<()>,
+    param_path: PathBuf,
+}
+
+/// Builds and starts every part of a SITL session; `hook` runs at the start
+/// of every tick with the tick time (scripted scenarios and tests).
+pub async fn start_sitl(
+    opts: SitlOptions,
+    hook: Option<runtime::TickHook>,
+) -> Result<SitlSession, CliError> {
+    let cfg = &opts.cfg;
+    let mut world = match &cfg.sitl.world {
+        Some(w) => w.clone(),
+        None => default_world(opts.seed)?,
+    };
+    world.seed = opts.seed;
+    if let Some(map) = &opts.map {
+        world.shore = ShoreMap::from_file(map)
+            .map_err(|e| CliError::Config(format!("--map {}: {e}", map.display())))?;
+    }
+    world.validate().map_err(cfg_err)?;
+    let home_geo = GeoPoint::new(opts.home[0], opts.home[1], 0.0);
+    let (vehicle, params_now) = build_vehicle(home_geo, cfg, &opts.param_path)?;
+    let pcfg = pipeline_config(cfg, &vehicle)?;
+    let lcfg = loop_config(&pcfg, cfg.sitl.lockstep);
+
+    // The board emulator owns the plant and the clock.
+    let (truth_tx, mut truth_rx) = tokio::sync::mpsc::unbounded_channel::<TruthRow>();
+    let tty = opts.run_dir.join("board.tty");
+    let transport = match cfg.sitl.board_link {
+        BoardLinkKind::Pty => EmulatorTransport::Pty {
+            link_path: tty.clone(),
+        },
+        BoardLinkKind::Udp => EmulatorTransport::Udp {
+            bind: "127.0.0.1:0".parse().expect("literal"),
+        },
+    };
+    let emu = board_emulator::spawn(EmulatorConfig {
+        thrust_fwd_max_n: world.thrusters.forward_max_n,
+        thrust_rev_max_n: world.thrusters.reverse_max_n,
+        gnss_h_acc_m: world.sensors.gnss.position_sigma_m.max(0.01),
+        world,
+        initial: BodyState {
+            north_m: cfg.sitl.initial[0],
+            east_m: cfg.sitl.initial[1],
+            psi_rad: cfg.sitl.initial[2],
+            ..Default::default()
+        },
+        home: home_geo,
+        loop_rate_hz: lcfg.rate_hz,
+        speedup: opts.speedup,
+        lockstep: cfg.sitl.lockstep,
+        lockstep_timeout_s: 1.0,
+        transport,
+        truth: Some(truth_tx),
+    })
+    .map_err(|e| CliError::Run(e.to_string()))?;
+    let clock: Arc<dyn Clock> = Arc::new(emu.clock());
+
+    let board_addr = match cfg.sitl.board_link {
+        BoardLinkKind::Pty => BoardAddress::Serial {
+            path: tty.display().to_string(),
+            baud: SITL_BAUD,
+        },
+        BoardLinkKind::Udp => BoardAddress::UdpOut(
+            emu.udp_addr()
+                .ok_or_else(|| CliError::Run("emulator has no UDP address".into()))?,
+        ),
+    };
+    let (board, events) = BoardLink::spawn(BoardLinkConfig::new(
+        board_addr.clone(),
+        HomePoint {
+            lat_deg: opts.home[0],
+            lon_deg: opts.home[1],
+        },
+    ));
+    let gcs = start_gcs(&opts.gcs, &vehicle, clock.clone()).await?;
+    let http = start_http(opts.http, &vehicle, clock.clone()).await?;
+
+    let truth_path = opts.run_dir.join("truth.csv");
+    let mut truth_csv = TruthCsv::create(&truth_path).map_err(|e| CliError::Io(e.to_string()))?;
+    let truth_task = tokio::spawn(async move {
+        let mut n: u64 = 0;
+        while let Some(r) = truth_rx.recv().await {
+            truth_csv.write(&r);
+            n += 1;
+            if n.is_multiple_of(500) {
+                truth_csv.flush();
+            }
+        }
+        truth_csv.flush();
+    });
+    let saver = spawn_param_saver(vehicle.clone(), opts.param_path.clone(), params_now);
+    let (shutdown, shutdown_rx) = watch::channel(false);
+    let rate_hz = lcfg.rate_hz;
+    let main_loop = tokio::spawn(runtime::run(
+        lcfg,
+        pcfg,
+        LoopIo {
+            clock,
+            board: board.clone(),
+            events,
+            vehicle: vehicle.clone(),
+            collisions: Some(emu.contact_counter()),
+            shutdown: shutdown_rx,
+            status: None,
+            hook,
+        },
+    ));
+    Ok(SitlSession {
+        vehicle,
+        emulator: emu,
+        board,
+        gcs,
+        http,
+        board_addr,
+        rate_hz,
+        shutdown,
+        main_loop,
+        truth_task,
+        saver,
+        param_path: opts.param_path,
+    })
+}
+
+impl SitlSession {
+    /// Stops the loop and the emulator, saves the parameters, flushes the logs.
+    pub async fn stop(self) -> Result<LoopReport, CliError> {
+        let _ = self.shutdown.send(true);
+        let report = match self.main_loop.await {
+            Ok(r) => r.map_err(|e| CliError::Run(e.to_string()))?,
+            Err(e) => return Err(CliError::Run(format!("autopilot loop task: {e}"))),
+        };
+        self.emulator.stop();
+        self.saver.abort();
+        let now: BTreeMap<String, f32> = self
+            .vehicle
+            .with(|v| v.param_list())
+            .into_iter()
+            .map(|(k, x)| (k.to_string(), x))
+            .collect();
+        if let Err(e) = param_file::save(&self.param_path, &now) {
+            tracing::error!(error = %e, "saving parameters failed");
+        }
+        let _ = tokio::time::timeout(Duration::from_secs(2), self.truth_task).await;
+        self.gcs.abort();
+        Ok(report)
+    }
+}
+
+async fn sitl_main(args: &SitlArgs) -> Result<(), CliError> {
+    let cfg = UsvConfig::load(args.config.as_deref()).map_err(cfg_err)?;
+    let speedup = parse_speedup(args.speedup)?;
+    let http = parse_http(
+        cfg.links
+            .http
+            .as_deref()
+            .filter(|_| args.http == "127.0.0.1:8080")
+            .unwrap_or(&args.http),
+    )?;
+    let home = match &args.home {
+        Some(h) => parse_home(h).map_err(cfg_err)?,
+        None => cfg.sitl.home.unwrap_or(DEFAULT_HOME),
+    };
+    let runs_base = PathBuf::from("runs");
+    let run_dir = logging::create_run_dir(cfg.log.run_dir.as_deref(), &runs_base)
+        .map_err(|e| CliError::Io(e.to_string()))?;
+    logging::init_tracing(Some(&run_dir));
+    let param_path = param_file_path(&cfg, &run_dir, &runs_base);
+    let gcs = endpoints(&args.gcs, &cfg);
+    let lockstep = cfg.sitl.lockstep;
+    let opts = SitlOptions {
+        cfg,
+        speedup,
+        seed: args.seed,
+        home,
+        map: args.map.clone(),
+        gcs: gcs.clone(),
+        http,
+        run_dir: run_dir.clone(),
+        param_path: param_path.clone(),
+    };
+    let session = start_sitl(opts, None).await?;
+
+    println!(
+        "usv sitl: home {:.6},{:.6}, seed {}, speedup {}, loop {} Hz, lockstep {}",
+        home[0],
+        home[1],
+        args.seed,
+        speedup.map_or("max".to_string(), |s| s.to_string()),
+        session.rate_hz,
+        lockstep
+    );
+    for (ep, a) in gcs.iter().zip(session.gcs.local_addrs()) {
+        println!("usv sitl: ground station {ep} (local {a})");
+    }
+    match session.http {
+        Some(a) => println!("usv sitl: REST API http://{a}/"),
+        None => println!("usv sitl: REST API off"),
+    }
+    println!(
+        "usv sitl: board link {} (emulated board)",
+        session.board_addr
+    );
+    println!(
+        "usv sitl: logs in {} (truth.csv, usv.log, timing.json), parameters in {}",
+        run_dir.display(),
+        param_path.display()
+    );
+
+    let mut stop = shutdown_on_signal();
+    let _ = stop.wait_for(|&s| s).await;
+    let board = session.board.clone();
+    let report = session.stop().await?;
+    report_timing(&run_dir, &report, &board);
+    Ok(())
+}
+
+async fn run_main(args: &RunArgs) -> Result<(), CliError> {
+    let cfg = UsvConfig::load(args.config.as_deref()).map_err(cfg_err)?;
+    let http = parse_http(
+        cfg.links
+            .http
+            .as_deref()
+            .filter(|_| args.http == "127.0.0.1:8080")
+            .unwrap_or(&args.http),
+    )?;
+    let board_addr: BoardAddress = args
+        .board
+        .parse()
+        .map_err(|e| CliError::Usage(format!("--board: {e}")))?;
+    let home = cfg.sitl.home.unwrap_or(DEFAULT_HOME);
+    let runs_base = PathBuf::from("runs");
+    let run_dir = logging::create_run_dir(cfg.log.run_dir.as_deref(), &runs_base)
+        .map_err(|e| CliError::Io(e.to_string()))?;
+    logging::init_tracing(Some(&run_dir));
+    let param_path = param_file_path(&cfg, &run_dir, &runs_base);
+    let home_geo = GeoPoint::new(home[0], home[1], 0.0);
+    let (vehicle, params_now) = build_vehicle(home_geo, &cfg, &param_path)?;
+    let pcfg = pipeline_config(&cfg, &vehicle)?;
+    let lcfg = loop_config(&pcfg, false);
+    let clock: Arc<dyn Clock> = Arc::new(WallClock::new());
+    let (board, events) = BoardLink::spawn(BoardLinkConfig::new(
+        board_addr.clone(),
+        HomePoint {
+            lat_deg: home[0],
+            lon_deg: home[1],
+        },
+    ));
+    let eps = endpoints(&args.gcs, &cfg);
+    let gcs = start_gcs(&eps, &vehicle, clock.clone()).await?;
+    let http_addr = start_http(http, &vehicle, clock.clone()).await?;
+    let saver = spawn_param_saver(vehicle.clone(), param_path.clone(), params_now);
+    for (ep, a) in eps.iter().zip(gcs.local_addrs()) {
+        println!("usv run: ground station {ep} (local {a})");
+    }
+    match http_addr {
+        Some(a) => println!("usv run: REST API http://{a}/"),
+        None => println!("usv run: REST API off"),
+    }
+    println!("usv run: board link {board_addr}, loop {} Hz", lcfg.rate_hz);
+    println!(
+        "usv run: logs in {}, parameters in {}",
+        run_dir.display(),
+        param_path.display()
+    );
+    let shutdown = shutdown_on_signal();
+    let report = runtime::run(
+        lcfg,
+        pcfg,
+        LoopIo {
+            clock,
+            board: board.clone(),
+            events,
+            vehicle: vehicle.clone(),
+            collisions: None,
+            shutdown,
+            status: None,
+            hook: None,
+        },
+    )
+    .await
+    .map_err(|e| CliError::Run(e.to_string()))?;
+    saver.abort();
+    let now: BTreeMap<String, f32> = vehicle
+        .with(|v| v.param_list())
+        .into_iter()
+        .map(|(k, x)| (k.to_string(), x))
+        .collect();
+    if let Err(e) = param_file::save(&param_path, &now) {
+        tracing::error!(error = %e, "saving parameters failed");
+    }
+    report_timing(&run_dir, &report, &board);
+    drop(gcs);
+    Ok(())
+}
+
+/// Starts the REST API when asked (not wired yet: the address is reported as off).
+async fn start_http(
+    addr: Option<SocketAddr>,
+    _vehicle: &VehicleHandle,
+    _clock: Arc<dyn Clock>,
+) -> Result<Option<SocketAddr>, CliError> {
+    if let Some(a) = addr {
+        tracing::warn!(%a, "REST API not wired into this build yet; --http accepted and ignored");
+    }
+    Ok(None)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn speedup_zero_and_infinity_mean_flat_out() {
+        assert_eq!(parse_speedup(0.0).unwrap(), None);
+        assert_eq!(parse_speedup(f64::INFINITY).unwrap(), None);
+        assert_eq!(parse_speedup(10.0).unwrap(), Some(10.0));
+        assert!(parse_speedup(-1.0).is_err());
+        assert!(parse_speedup(f64::NAN).is_err());
+    }
+
+    #[test]
+    fn embedded_map_and_world_are_valid() {
+        let w = default_world(7).unwrap();
+        w.validate().unwrap();
+        assert!(!w.shore.is_empty());
+        assert_eq!(w.seed, 7);
+    }
+
+    #[test]
+    fn http_off_and_addresses_parse() {
+        assert_eq!(parse_http("off").unwrap(), None);
+        assert!(parse_http("127.0.0.1:0").unwrap().is_some());
+        assert!(parse_http("localhost").is_err());
+    }
+}

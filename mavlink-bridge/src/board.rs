@@ -1,0 +1,1458 @@
+//! The autopilot side of the board link: MAVLink 2 to the STM32 motor/sensor
+//! board (or its SITL emulator), as specified in `docs/board-protocol.md`.
+//!
+//! Three layers, each usable alone:
+//! - [`FrameDecoder`] / [`encode_frame`]: byte stream <-> MAVLink 2 frames.
+//!   Resyncs on anything that is not a valid frame and counts why
+//!   ([`DecodeStats`]); never panics on any input.
+//! - Conversions: [`decode_imu`], [`decode_gnss`], [`decode_applied`] turn
+//!   board messages into plain readings in SI units (GNSS in local metres
+//!   about the home point); [`thrust_to_command`] / [`command_to_thrust`] are
+//!   the propeller model both sides share.
+//! - [`BoardLink::spawn`]: a tokio task that owns the serial port (or UDP
+//!   socket), reconnects with back-off when the device vanishes, forwards
+//!   [`BoardEvent`]s and writes motor commands and heartbeats.
+//!
+//! The link has no clock of its own beyond the reconnect back-off: the
+//! autopilot loop decides when the board is "lost" from the time of the last
+//! event it saw.
+
+use std::net::SocketAddr;
+use std::str::FromStr;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use mavlink::dialects::common::{
+    ACTUATOR_OUTPUT_STATUS_DATA, GPS_INPUT_DATA, GpsFixType, GpsInputIgnoreFlags, HEARTBEAT_DATA,
+    HIGHRES_IMU_DATA, HighresImuUpdatedFlags, MavAutopilot, MavMessage, MavModeFlag, MavState,
+    MavType, SET_ACTUATOR_CONTROL_TARGET_DATA,
+};
+use mavlink::{MAVLinkV2MessageRaw, MavHeader, MavlinkVersion, Message};
+use thiserror::Error;
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+use tokio::sync::mpsc;
+
+/// MAVLink system id of the autopilot (and of the board: both are one vehicle).
+pub const SYSTEM_ID: u8 = 1;
+/// Component id the autopilot uses on the board link (MAV_COMP_ID_AUTOPILOT1).
+pub const AUTOPILOT_COMPONENT_ID: u8 = 1;
+/// Component id of the motor/sensor board (MAV_COMP_ID_PERIPHERAL).
+pub const BOARD_COMPONENT_ID: u8 = 158;
+/// Actuator group of SET_ACTUATOR_CONTROL_TARGET that carries the thrusters.
+pub const ACTUATOR_GROUP: u8 = 0;
+/// The board drives both thrusters to neutral when no command arrived for this long, ms.
+pub const BOARD_NEUTRAL_TIMEOUT_MS: u64 = 300;
+/// Index of the left (port, F1) thruster in `controls` and `actuator`.
+pub const LEFT_INDEX: usize = 0;
+/// Index of the right (starboard, F2) thruster in `controls` and `actuator`.
+pub const RIGHT_INDEX: usize = 1;
+
+/// Everything that can be wrong with a board message or a link address.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum BoardError {
+    /// A numeric field is NaN or infinite.
+    #[error("{message}.{field} = {value} is not finite")]
+    NotFinite {
+        /// Message name, e.g. `HIGHRES_IMU`.
+        message: &'static str,
+        /// Field name as in the MAVLink XML.
+        field: &'static str,
+        /// The rejected value.
+        value: f64,
+    },
+    /// A field is outside its documented range.
+    #[error("{message}.{field} = {value} is out of range: {reason}")]
+    OutOfRange {
+        /// Message name.
+        message: &'static str,
+        /// Field name.
+        field: &'static str,
+        /// The rejected value.
+        value: f64,
+        /// What the value must satisfy.
+        reason: &'static str,
+    },
+    /// A field the protocol requires was flagged as not updated / ignored.
+    #[error("{message}: required field {field} is not flagged valid")]
+    MissingField {
+        /// Message name.
+        message: &'static str,
+        /// Field name.
+        field: &'static str,
+    },
+    /// The board link address does not parse.
+    #[error(
+        "board address `{address}` is invalid: {reason} (expected serial:/dev/ttyX:BAUD, udpin:HOST:PORT or udpout:HOST:PORT)"
+    )]
+    Address {
+        /// The address as given.
+        address: String,
+        /// What is wrong with it.
+        reason: &'static str,
+    },
+}
+
+// ---------------------------------------------------------------------------
+// Framing
+
+/// MAVLink 1 start marker (recognised only to count such frames).
+const STX_V1: u8 = 0xFE;
+const STX_V2: u8 = 0xFD;
+const V2_HEADER_LEN: usize = 10; // STX + 9 header bytes
+const V2_SIGNATURE_LEN: usize = 13;
+const IFLAG_SIGNED: u8 = 0x01;
+
+/// Why bytes were thrown away by the decoder; monotonically increasing counters.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct DecodeStats {
+    /// Valid MAVLink 2 frames handed out.
+    pub frames_ok: u64,
+    /// Bytes skipped while looking for a start-of-frame marker.
+    pub bytes_skipped: u64,
+    /// Frames of a known message whose CRC did not match (resync one byte later).
+    pub crc_errors: u64,
+    /// Frames whose message id the dialect does not know (resync one byte later).
+    pub unknown_ids: u64,
+    /// Frames with a valid CRC whose payload did not parse (e.g. an unknown enum value).
+    pub parse_errors: u64,
+    /// Valid-looking MAVLink 1 frames (the board link is MAVLink 2 only; dropped).
+    pub mavlink1_frames: u64,
+    /// MAVLink 2 headers with incompatibility flags we do not implement.
+    pub bad_flags: u64,
+}
+
+impl DecodeStats {
+    /// Total count of rejected frames of every kind (skipped bytes not included).
+    pub fn bad_frames(&self) -> u64 {
+        self.crc_errors
+            + self.unknown_ids
+            + self.parse_errors
+            + self.mavlink1_frames
+            + self.bad_flags
+    }
+}
+
+/// One decoded frame: the sender's header and the typed message.
+#[derive(Debug, Clone)]
+pub struct Frame {
+    /// Sender system/component and sequence.
+    pub header: MavHeader,
+    /// The message.
+    pub msg: MavMessage,
+}
+
+/// Incremental MAVLink 2 frame decoder over an unreliable byte stream.
+///
+/// Push bytes as they arrive, then pull frames until `None`. Garbage,
+/// truncated frames, bad CRCs, unknown ids and MAVLink 1 frames are skipped
+/// and counted; the decoder resyncs on the next start marker. Memory is
+/// bounded (at most one maximal frame is buffered beyond what was pushed).
+#[derive(Debug, Default)]
+pub struct FrameDecoder {
+    buf: Vec<u8>,
+    stats: DecodeStats,
+}
+
+impl FrameDecoder {
+    /// An empty decoder.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Counters since creation.
+    pub fn stats(&self) -> DecodeStats {
+        self.stats
+    }
+
+    /// Appends received bytes.
+    pub fn push(&mut self, bytes: &[u8]) {
+        self.buf.extend_from_slice(bytes);
+    }
+
+    /// The next valid frame in the buffer, or `None` when more bytes are needed.
+    pub fn next_frame(&mut self) -> Option<Frame> {
+        loop {
+            // Only MAVLink 2 start markers synchronise; MAVLink 1 frames are
+            // recognised (and counted) among the skipped bytes.
+            let Some(i) = self.buf.iter().position(|&b| b == STX_V2) else {
+                let all = self.buf.len();
+                self.skip(all);
+                return None;
+            };
+            if i > 0 {
+                self.skip(i);
+            }
+            match self.candidate(0) {
+                Candidate::Incomplete => {
+                    // A stray marker with a long length field would stall the
+                    // stream: if a complete valid frame starts later, the
+                    // marker was noise.
+                    let later = (1..self.buf.len())
+                        .filter(|&k| self.buf[k] == STX_V2)
+                        .any(|k| matches!(self.candidate(k), Candidate::Valid { .. }));
+                    if later {
+                        self.stats.bytes_skipped += 1;
+                        self.buf.drain(..1);
+                        continue;
+                    }
+                    return None;
+                }
+                Candidate::BadFlags => {
+                    self.stats.bad_flags += 1;
+                    self.buf.drain(..1);
+                }
+                Candidate::UnknownId => {
+                    self.stats.unknown_ids += 1;
+                    self.buf.drain(..1);
+                }
+                Candidate::BadCrc => {
+                    self.stats.crc_errors += 1;
+                    self.buf.drain(..1);
+                }
+                Candidate::Valid { id, total, crc_at } => {
+                    let header = MavHeader {
+                        sequence: self.buf[4],
+                        system_id: u32::from(self.buf[5]),
+                        component_id: self.buf[6],
+                    };
+                    let parsed =
+                        MavMessage::parse(MavlinkVersion::V2, id, &self.buf[V2_HEADER_LEN..crc_at]);
+                    self.buf.drain(..total);
+                    match parsed {
+                        Ok(msg) => {
+                            self.stats.frames_ok += 1;
+                            return Some(Frame { header, msg });
+                        }
+                        Err(_) => self.stats.parse_errors += 1,
+                    }
+                }
+            }
+        }
+    }
+
+    /// Classifies the bytes starting at `at` (which holds STX_V2).
+    fn candidate(&self, at: usize) -> Candidate {
+        let b = &self.buf[at..];
+        if b.len() < V2_HEADER_LEN {
+            return Candidate::Incomplete;
+        }
+        let iflags = b[2];
+        if iflags & !IFLAG_SIGNED != 0 {
+            return Candidate::BadFlags;
+        }
+        let sig = if iflags & IFLAG_SIGNED != 0 {
+            V2_SIGNATURE_LEN
+        } else {
+            0
+        };
+        let crc_at = V2_HEADER_LEN + b[1] as usize;
+        let total = crc_at + 2 + sig;
+        if b.len() < total {
+            return Candidate::Incomplete;
+        }
+        let id = u32::from_le_bytes([b[7], b[8], b[9], 0]);
+        if !known_id(id) {
+            return Candidate::UnknownId;
+        }
+        let crc = u16::from_le_bytes([b[crc_at], b[crc_at + 1]]);
+        if mavlink::calculate_crc(&b[1..crc_at], MavMessage::extra_crc(id)) != crc {
+            return Candidate::BadCrc;
+        }
+        Candidate::Valid { id, total, crc_at }
+    }
+
+    /// Drops `n` leading bytes, counting any complete MAVLink 1 frames among them.
+    fn skip(&mut self, n: usize) {
+        let region = &self.buf[..n];
+        let mut k = 0;
+        while k < region.len() {
+            if region[k] == STX_V1 && k + 8 <= region.len() {
+                let total = 8 + region[k + 1] as usize;
+                if k + total <= region.len() {
+                    let f = &region[k..k + total];
+                    let id = u32::from(f[5]);
+                    let crc = u16::from_le_bytes([f[total - 2], f[total - 1]]);
+                    if known_id(id)
+                        && mavlink::calculate_crc(&f[1..total - 2], MavMessage::extra_crc(id))
+                            == crc
+                    {
+                        self.stats.mavlink1_frames += 1;
+                        k += total;
+                        continue;
+                    }
+                }
+            }
+            k += 1;
+        }
+        self.stats.bytes_skipped += n as u64;
+        self.buf.drain(..n);
+    }
+}
+
+/// What the bytes at a start marker are.
+enum Candidate {
+    Incomplete,
+    BadFlags,
+    UnknownId,
+    BadCrc,
+    Valid {
+        id: u32,
+        total: usize,
+        crc_at: usize,
+    },
+}
+
+fn known_id(id: u32) -> bool {
+    MavMessage::default_message_from_id(id).is_some()
+}
+
+/// Serialises one message as a MAVLink 2 frame (unsigned) with the given header.
+pub fn encode_frame(header: MavHeader, msg: &MavMessage) -> Vec<u8> {
+    let mut raw = MAVLinkV2MessageRaw::new();
+    raw.serialize_message(header, msg);
+    raw.raw_bytes().to_vec()
+}
+
+// ---------------------------------------------------------------------------
+// Propeller model
+
+/// Normalised command (-1..1) for a wanted thrust, N, under the propeller model
+/// thrust = k n|n| (Fossen 2021, eq. 9.7): a command c sets the shaft speed to
+/// c n_max, so thrust = F_max_fwd c^2 for c >= 0 and -F_max_rev c^2 for c < 0.
+/// Hence c = sign(F) sqrt(|F| / F_max(sign F)), clamped to [-1, 1].
+/// A non-finite thrust or a zero limit in the wanted direction gives 0.
+pub fn thrust_to_command(thrust_n: f64, fwd_max_n: f64, rev_max_n: f64) -> f32 {
+    if !thrust_n.is_finite() {
+        return 0.0;
+    }
+    let limit = if thrust_n >= 0.0 {
+        fwd_max_n
+    } else {
+        rev_max_n
+    };
+    if !(limit.is_finite() && limit > 0.0) {
+        return 0.0;
+    }
+    let c = (thrust_n.abs() / limit).sqrt().min(1.0);
+    (c * thrust_n.signum()) as f32
+}
+
+/// Thrust, N, that a normalised command (-1..1, clamped) produces under the
+/// propeller model of [`thrust_to_command`]; a non-finite command gives 0.
+pub fn command_to_thrust(command: f64, fwd_max_n: f64, rev_max_n: f64) -> f64 {
+    if !command.is_finite() {
+        return 0.0;
+    }
+    let c = command.clamp(-1.0, 1.0);
+    if c >= 0.0 {
+        fwd_max_n * c * c
+    } else {
+        -rev_max_n * c * c
+    }
+}
+
+// ---------------------------------------------------------------------------
+// Readings
+
+/// One IMU sample from HIGHRES_IMU, body frame FRD (x forward, y starboard, z down).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ImuReading {
+    /// Board time of the sample, microseconds since board boot (SITL: since start).
+    pub time_usec: u64,
+    /// Specific force along x (forward), m/s^2.
+    pub accel_x_m_s2: f64,
+    /// Specific force along y (starboard), m/s^2.
+    pub accel_y_m_s2: f64,
+    /// Specific force along z (down), m/s^2 (about -9.81 at rest).
+    pub accel_z_m_s2: f64,
+    /// Angular rate about z (down) = yaw rate r, positive turning to starboard, rad/s.
+    pub yaw_rate_rad_s: f64,
+}
+
+/// GNSS fix quality, from GPS_INPUT.fix_type.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub enum GnssFix {
+    /// No fix (0 or 1).
+    None,
+    /// 2D fix.
+    Fix2d,
+    /// 3D fix (also STATIC and PPP).
+    Fix3d,
+    /// Differential GNSS.
+    Dgps,
+    /// RTK float.
+    RtkFloat,
+    /// RTK fixed.
+    RtkFixed,
+}
+
+/// One GNSS sample from GPS_INPUT, position converted to local metres about home.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GnssReading {
+    /// Board time of the fix, microseconds since board boot.
+    pub time_usec: u64,
+    /// Fix quality.
+    pub fix: GnssFix,
+    /// Latitude, degrees (WGS84).
+    pub lat_deg: f64,
+    /// Longitude, degrees (WGS84).
+    pub lon_deg: f64,
+    /// Antenna position north of home, m (`None` without a 2D fix).
+    pub north_m: Option<f64>,
+    /// Antenna position east of home, m (`None` without a 2D fix).
+    pub east_m: Option<f64>,
+    /// Ground velocity north, m/s (`None` when flagged ignored).
+    pub vel_north_m_s: Option<f64>,
+    /// Ground velocity east, m/s (`None` when flagged ignored).
+    pub vel_east_m_s: Option<f64>,
+    /// Horizontal position accuracy (1 sigma), m (`None` when flagged ignored).
+    pub h_acc_m: Option<f64>,
+    /// Speed accuracy (1 sigma), m/s (`None` when flagged ignored).
+    pub speed_acc_m_s: Option<f64>,
+    /// Dual-antenna heading, rad in [0, 2 pi) from north clockwise (`None` when not available).
+    pub yaw_rad: Option<f64>,
+    /// Satellites used.
+    pub satellites: u8,
+}
+
+/// Thrust the board reports as applied (ACTUATOR_OUTPUT_STATUS), N.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AppliedThrust {
+    /// Board time, microseconds.
+    pub time_usec: u64,
+    /// Left (port, F1) thrust, N.
+    pub left_n: f64,
+    /// Right (starboard, F2) thrust, N.
+    pub right_n: f64,
+}
+
+/// Board's own status from its HEARTBEAT.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct BoardStatus {
+    /// The board believes it is armed (SAFETY_ARMED in base_mode).
+    pub armed: bool,
+    /// The board reports MAV_STATE_CRITICAL or MAV_STATE_EMERGENCY (e.g. motor fault).
+    pub fault: bool,
+}
+
+fn finite(message: &'static str, field: &'static str, value: f64) -> Result<f64, BoardError> {
+    if value.is_finite() {
+        Ok(value)
+    } else {
+        Err(BoardError::NotFinite {
+            message,
+            field,
+            value,
+        })
+    }
+}
+
+/// HIGHRES_IMU to an [`ImuReading`]. xacc, yacc, zacc and zgyro are required;
+/// `fields_updated == 0` is read as "all fields valid" (firmware that does not fill it).
+pub fn decode_imu(m: &HIGHRES_IMU_DATA) -> Result<ImuReading, BoardError> {
+    const MSG: &str = "HIGHRES_IMU";
+    let f = m.fields_updated;
+    if !f.is_empty() {
+        for (flag, field) in [
+            (HighresImuUpdatedFlags::HIGHRES_IMU_UPDATED_XACC, "xacc"),
+            (HighresImuUpdatedFlags::HIGHRES_IMU_UPDATED_YACC, "yacc"),
+            (HighresImuUpdatedFlags::HIGHRES_IMU_UPDATED_ZACC, "zacc"),
+            (HighresImuUpdatedFlags::HIGHRES_IMU_UPDATED_ZGYRO, "zgyro"),
+        ] {
+            if !f.contains(flag) {
+                return Err(BoardError::MissingField {
+                    message: MSG,
+                    field,
+                });
+            }
+        }
+    }
+    Ok(ImuReading {
+        time_usec: m.time_usec,
+        accel_x_m_s2: finite(MSG, "xacc", f64::from(m.xacc))?,
+        accel_y_m_s2: finite(MSG, "yacc", f64::from(m.yacc))?,
+        accel_z_m_s2: finite(MSG, "zacc", f64::from(m.zacc))?,
+        yaw_rate_rad_s: finite(MSG, "zgyro", f64::from(m.zgyro))?,
+    })
+}
+
+/// A point on the WGS84 ellipsoid that local North-East metres are measured from.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HomePoint {
+    /// Latitude, degrees, [-90, 90].
+    pub lat_deg: f64,
+    /// Longitude, degrees, [-180, 180].
+    pub lon_deg: f64,
+}
+
+impl HomePoint {
+    /// Local North-East offset of (lat, lon) from this point, m: flat-earth
+    /// tangent plane with the WGS84 meridian and prime-vertical radii at home
+    /// (Fossen 2021, sec. 2.5.3). Error below 1 cm within 2 km of home.
+    pub fn to_local_m(&self, lat_deg: f64, lon_deg: f64) -> (f64, f64) {
+        let (r_n, r_m) = wgs84_radii(self.lat_deg);
+        let dlat = (lat_deg - self.lat_deg).to_radians();
+        let dlon = wrap_deg(lon_deg - self.lon_deg).to_radians();
+        (dlat * (r_m), dlon * (r_n * self.lat_deg.to_radians().cos()))
+    }
+
+    /// Latitude and longitude, degrees, of a local North-East offset, m (inverse of [`Self::to_local_m`]).
+    pub fn to_geodetic_deg(&self, north_m: f64, east_m: f64) -> (f64, f64) {
+        let (r_n, r_m) = wgs84_radii(self.lat_deg);
+        let lat = self.lat_deg + (north_m / r_m).to_degrees();
+        let lon = self.lon_deg + (east_m / (r_n * self.lat_deg.to_radians().cos())).to_degrees();
+        (lat, wrap_deg(lon))
+    }
+}
+
+/// Prime-vertical R_N and meridian R_M radii of curvature at a latitude, m.
+fn wgs84_radii(lat_deg: f64) -> (f64, f64) {
+    const A: f64 = 6_378_137.0;
+    const F: f64 = 1.0 / 298.257_223_563;
+    let e2 = F * (2.0 - F);
+    let s = lat_deg.to_radians().sin();
+    let w = 1.0 - e2 * s * s;
+    (A / w.sqrt(), A * (1.0 - e2) / (w * w.sqrt()))
+}
+
+fn wrap_deg(d: f64) -> f64 {
+    (d + 180.0).rem_euclid(360.0) - 180.0
+}
+
+/// GPS_INPUT to a [`GnssReading`] in local metres about `home`.
+pub fn decode_gnss(m: &GPS_INPUT_DATA, home: &HomePoint) -> Result<GnssReading, BoardError> {
+    const MSG: &str = "GPS_INPUT";
+    let ign = m.ignore_flags;
+    let lat_deg = f64::from(m.lat) * 1e-7;
+    let lon_deg = f64::from(m.lon) * 1e-7;
+    let fix = match m.fix_type {
+        GpsFixType::GPS_FIX_TYPE_NO_GPS | GpsFixType::GPS_FIX_TYPE_NO_FIX => GnssFix::None,
+        GpsFixType::GPS_FIX_TYPE_2D_FIX => GnssFix::Fix2d,
+        GpsFixType::GPS_FIX_TYPE_3D_FIX
+        | GpsFixType::GPS_FIX_TYPE_STATIC
+        | GpsFixType::GPS_FIX_TYPE_PPP => GnssFix::Fix3d,
+        GpsFixType::GPS_FIX_TYPE_DGPS => GnssFix::Dgps,
+        GpsFixType::GPS_FIX_TYPE_RTK_FLOAT => GnssFix::RtkFloat,
+        GpsFixType::GPS_FIX_TYPE_RTK_FIXED => GnssFix::RtkFixed,
+    };
+    let has_pos = fix != GnssFix::None;
+    if has_pos {
+        if !(-90.0..=90.0).contains(&lat_deg) {
+            return Err(BoardError::OutOfRange {
+                message: MSG,
+                field: "lat",
+                value: lat_deg,
+                reason: "must be in [-90, 90] deg",
+            });
+        }
+        if !(-180.0..=180.0).contains(&lon_deg) {
+            return Err(BoardError::OutOfRange {
+                message: MSG,
+                field: "lon",
+                value: lon_deg,
+                reason: "must be in [-180, 180] deg",
+            });
+        }
+    }
+    let (north, east) = if has_pos {
+        let (n, e) = home.to_local_m(lat_deg, lon_deg);
+        (Some(n), Some(e))
+    } else {
+        (None, None)
+    };
+    let opt = |flag: GpsInputIgnoreFlags,
+               field: &'static str,
+               v: f32|
+     -> Result<Option<f64>, BoardError> {
+        if ign.contains(flag) {
+            Ok(None)
+        } else {
+            finite(MSG, field, f64::from(v)).map(Some)
+        }
+    };
+    let (vn, ve) = if has_pos {
+        (
+            opt(
+                GpsInputIgnoreFlags::GPS_INPUT_IGNORE_FLAG_VEL_HORIZ,
+                "vn",
+                m.vn,
+            )?,
+            opt(
+                GpsInputIgnoreFlags::GPS_INPUT_IGNORE_FLAG_VEL_HORIZ,
+                "ve",
+                m.ve,
+            )?,
+        )
+    } else {
+        (None, None)
+    };
+    let h_acc = opt(
+        GpsInputIgnoreFlags::GPS_INPUT_IGNORE_FLAG_HORIZONTAL_ACCURACY,
+        "horiz_accuracy",
+        m.horiz_accuracy,
+    )?;
+    if let Some(h) = h_acc
+        && h < 0.0
+    {
+        return Err(BoardError::OutOfRange {
+            message: MSG,
+            field: "horiz_accuracy",
+            value: h,
+            reason: "must be >= 0 m",
+        });
+    }
+    let speed_acc = opt(
+        GpsInputIgnoreFlags::GPS_INPUT_IGNORE_FLAG_SPEED_ACCURACY,
+        "speed_accuracy",
+        m.speed_accuracy,
+    )?;
+    // yaw: centidegrees, 0 = not available, 36000 = north (MAVLink GPS_INPUT.yaw).
+    let yaw_rad = match m.yaw {
+        0 => None,
+        y if y <= 36000 => Some(f64::from(y % 36000) * std::f64::consts::PI / 18000.0),
+        y => {
+            return Err(BoardError::OutOfRange {
+                message: MSG,
+                field: "yaw",
+                value: f64::from(y),
+                reason: "must be 0 (none) or 1..=36000 cdeg",
+            });
+        }
+    };
+    Ok(GnssReading {
+        time_usec: m.time_usec,
+        fix,
+        lat_deg,
+        lon_deg,
+        north_m: north,
+        east_m: east,
+        vel_north_m_s: vn,
+        vel_east_m_s: ve,
+        h_acc_m: h_acc,
+        speed_acc_m_s: speed_acc,
+        yaw_rad,
+        satellites: m.satellites_visible,
+    })
+}
+
+/// ACTUATOR_OUTPUT_STATUS to the applied thrust; bits 0 and 1 of `active` must be set.
+pub fn decode_applied(m: &ACTUATOR_OUTPUT_STATUS_DATA) -> Result<AppliedThrust, BoardError> {
+    const MSG: &str = "ACTUATOR_OUTPUT_STATUS";
+    if m.active & 0b11 != 0b11 {
+        return Err(BoardError::MissingField {
+            message: MSG,
+            field: "active bits 0,1",
+        });
+    }
+    Ok(AppliedThrust {
+        time_usec: m.time_usec,
+        left_n: finite(MSG, "actuator[0]", f64::from(m.actuator[LEFT_INDEX]))?,
+        right_n: finite(MSG, "actuator[1]", f64::from(m.actuator[RIGHT_INDEX]))?,
+    })
+}
+
+/// The SET_ACTUATOR_CONTROL_TARGET the autopilot sends for normalised commands (-1..1).
+pub fn motor_command_message(time_usec: u64, left: f32, right: f32) -> MavMessage {
+    let mut controls = [0.0f32; 8];
+    controls[LEFT_INDEX] = if left.is_finite() {
+        left.clamp(-1.0, 1.0)
+    } else {
+        0.0
+    };
+    controls[RIGHT_INDEX] = if right.is_finite() {
+        right.clamp(-1.0, 1.0)
+    } else {
+        0.0
+    };
+    MavMessage::SET_ACTUATOR_CONTROL_TARGET(SET_ACTUATOR_CONTROL_TARGET_DATA {
+        time_usec,
+        controls,
+        group_mlx: ACTUATOR_GROUP,
+        target_system: SYSTEM_ID,
+        target_component: BOARD_COMPONENT_ID,
+    })
+}
+
+/// The HEARTBEAT the autopilot sends to the board once a second (armed bit in base_mode).
+pub fn autopilot_heartbeat(armed: bool) -> MavMessage {
+    let mut base_mode = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
+    if armed {
+        base_mode |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
+    }
+    MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+        custom_mode: 0,
+        mavtype: MavType::MAV_TYPE_SURFACE_BOAT,
+        autopilot: MavAutopilot::MAV_AUTOPILOT_GENERIC,
+        base_mode,
+        system_status: if armed {
+            MavState::MAV_STATE_ACTIVE
+        } else {
+            MavState::MAV_STATE_STANDBY
+        },
+        mavlink_version: 3,
+    })
+}
+
+// ---------------------------------------------------------------------------
+// The link task
+
+/// Where the board is.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum BoardAddress {
+    /// A serial device (or a symlink to one, e.g. /dev/serial/by-id/...), baud rate.
+    Serial {
+        /// Device path.
+        path: String,
+        /// Baud rate, 1..=12_000_000.
+        baud: u32,
+    },
+    /// Listen on UDP; answer the last sender (the board sends first).
+    UdpIn(SocketAddr),
+    /// Send to a UDP address from an ephemeral port (the board answers the sender).
+    UdpOut(SocketAddr),
+}
+
+impl FromStr for BoardAddress {
+    type Err = BoardError;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        let err = |reason| BoardError::Address {
+            address: s.to_string(),
+            reason,
+        };
+        if let Some(rest) = s.strip_prefix("serial:") {
+            let (path, baud) = rest.rsplit_once(':').ok_or_else(|| err("missing :BAUD"))?;
+            if path.is_empty() {
+                return Err(err("empty device path"));
+            }
+            let baud: u32 = baud.parse().map_err(|_| err("baud is not a number"))?;
+            if baud == 0 || baud > 12_000_000 {
+                return Err(err("baud must be in 1..=12000000"));
+            }
+            Ok(Self::Serial {
+                path: path.to_string(),
+                baud,
+            })
+        } else if let Some(rest) = s.strip_prefix("udpin:") {
+            rest.parse()
+                .map(Self::UdpIn)
+                .map_err(|_| err("not HOST:PORT with a numeric host"))
+        } else if let Some(rest) = s.strip_prefix("udpout:") {
+            rest.parse()
+                .map(Self::UdpOut)
+                .map_err(|_| err("not HOST:PORT with a numeric host"))
+        } else {
+            Err(err("unknown scheme"))
+        }
+    }
+}
+
+impl std::fmt::Display for BoardAddress {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Serial { path, baud } => write!(f, "serial:{path}:{baud}"),
+            Self::UdpIn(a) => write!(f, "udpin:{a}"),
+            Self::UdpOut(a) => write!(f, "udpout:{a}"),
+        }
+    }
+}
+
+/// Configuration of [`BoardLink::spawn`].
+#[derive(Debug, Clone)]
+pub struct BoardLinkConfig {
+    /// Where the board is.
+    pub address: BoardAddress,
+    /// Home point GNSS positions are converted about.
+    pub home: HomePoint,
+    /// First reconnect delay after the device vanished, s (doubles up to `reconnect_max_s`).
+    pub reconnect_min_s: f64,
+    /// Longest reconnect delay, s.
+    pub reconnect_max_s: f64,
+}
+
+impl BoardLinkConfig {
+    /// Defaults: back-off 50 ms doubling to 1 s.
+    pub fn new(address: BoardAddress, home: HomePoint) -> Self {
+        Self {
+            address,
+            home,
+            reconnect_min_s: 0.05,
+            reconnect_max_s: 1.0,
+        }
+    }
+}
+
+/// What the link reports to the autopilot loop.
+#[derive(Debug, Clone)]
+pub enum BoardEvent {
+    /// The device opened (first time or after a replug).
+    Connected,
+    /// The device vanished or failed; the link retries with back-off.
+    Disconnected {
+        /// Why, for the log.
+        reason: String,
+    },
+    /// An IMU sample and when its frame was decoded (for latency measurement).
+    Imu(ImuReading, Instant),
+    /// A GNSS sample.
+    Gnss(GnssReading),
+    /// Thrust the board applied.
+    Applied(AppliedThrust),
+    /// The board's heartbeat.
+    Heartbeat(BoardStatus),
+}
+
+/// Counters of the link, shared with whoever wants to report them.
+#[derive(Debug, Default)]
+pub struct LinkStats {
+    decode: Mutex<DecodeStats>,
+    /// Valid frames rejected by the conversions (bad values), count.
+    pub rejected_messages: AtomicU64,
+    /// Successful opens of the device.
+    pub connects: AtomicU64,
+    /// Times the device vanished or failed.
+    pub disconnects: AtomicU64,
+    /// Motor commands written.
+    pub commands_sent: AtomicU64,
+    /// Motor commands dropped because the device was not open or the queue was full.
+    pub commands_dropped: AtomicU64,
+    /// Events dropped because the loop did not keep up.
+    pub events_dropped: AtomicU64,
+    connected: AtomicBool,
+    latency_ns: Mutex<Vec<u64>>,
+}
+
+const LATENCY_SAMPLES_MAX: usize = 100_000;
+
+impl LinkStats {
+    /// Decoder counters summed over every connection.
+    pub fn decode(&self) -> DecodeStats {
+        *self.decode.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// True while the device is open.
+    pub fn is_connected(&self) -> bool {
+        self.connected.load(Ordering::Relaxed)
+    }
+
+    /// Latencies from an IMU frame being decoded to the motor command that
+    /// answered it being written, nanoseconds (the last 100 000 at most).
+    pub fn latencies_ns(&self) -> Vec<u64> {
+        self.latency_ns
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .clone()
+    }
+
+    fn add_decode(&self, before: DecodeStats, after: DecodeStats) {
+        let mut d = self.decode.lock().unwrap_or_else(|e| e.into_inner());
+        d.frames_ok += after.frames_ok - before.frames_ok;
+        d.bytes_skipped += after.bytes_skipped - before.bytes_skipped;
+        d.crc_errors += after.crc_errors - before.crc_errors;
+        d.unknown_ids += after.unknown_ids - before.unknown_ids;
+        d.parse_errors += after.parse_errors - before.parse_errors;
+        d.mavlink1_frames += after.mavlink1_frames - before.mavlink1_frames;
+        d.bad_flags += after.bad_flags - before.bad_flags;
+    }
+
+    fn record_latency(&self, ns: u64) {
+        let mut l = self.latency_ns.lock().unwrap_or_else(|e| e.into_inner());
+        if l.len() >= LATENCY_SAMPLES_MAX {
+            l.remove(0);
+        }
+        l.push(ns);
+    }
+}
+
+/// A command for the writer.
+#[derive(Debug, Clone, Copy)]
+enum Outgoing {
+    Motors {
+        time_usec: u64,
+        left: f32,
+        right: f32,
+        sensor_at: Option<Instant>,
+    },
+    Heartbeat {
+        armed: bool,
+    },
+}
+
+/// The autopilot's handle on the board link: send commands, read counters.
+#[derive(Debug, Clone)]
+pub struct BoardLink {
+    tx: mpsc::Sender<Outgoing>,
+    stats: Arc<LinkStats>,
+}
+
+impl BoardLink {
+    /// Starts the link task on the current tokio runtime. Events arrive on the
+    /// returned receiver; the task ends when every [`BoardLink`] clone is dropped.
+    pub fn spawn(config: BoardLinkConfig) -> (Self, mpsc::Receiver<BoardEvent>) {
+        let (tx, rx) = mpsc::channel(64);
+        let (ev_tx, ev_rx) = mpsc::channel(4096);
+        let stats = Arc::new(LinkStats::default());
+        tokio::spawn(run_link(config, rx, ev_tx, stats.clone()));
+        (Self { tx, stats }, ev_rx)
+    }
+
+    /// Queues a motor command: normalised left/right (-1..1, see
+    /// [`thrust_to_command`]) stamped with the board time of the sensor data
+    /// it answers; `sensor_at` is when that data arrived (latency statistics).
+    /// Never blocks; dropped (and counted) while the device is not open.
+    pub fn send_motors(&self, time_usec: u64, left: f32, right: f32, sensor_at: Option<Instant>) {
+        if self
+            .tx
+            .try_send(Outgoing::Motors {
+                time_usec,
+                left,
+                right,
+                sensor_at,
+            })
+            .is_err()
+        {
+            self.stats.commands_dropped.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+
+    /// Queues the autopilot heartbeat (send once a second).
+    pub fn send_heartbeat(&self, armed: bool) {
+        let _ = self.tx.try_send(Outgoing::Heartbeat { armed });
+    }
+
+    /// The link's counters.
+    pub fn stats(&self) -> Arc<LinkStats> {
+        self.stats.clone()
+    }
+}
+
+enum Transport {
+    Serial(tokio_serial::SerialStream),
+    Udp {
+        sock: tokio::net::UdpSocket,
+        peer: Option<SocketAddr>,
+    },
+}
+
+async fn open(addr: &BoardAddress) -> std::io::Result<Transport> {
+    match addr {
+        BoardAddress::Serial { path, baud } => {
+            use tokio_serial::SerialPortBuilderExt;
+            let s = tokio_serial::new(path, *baud)
+                .open_native_async()
+                .map_err(std::io::Error::other)?;
+            Ok(Transport::Serial(s))
+        }
+        BoardAddress::UdpIn(a) => {
+            let sock = tokio::net::UdpSocket::bind(a).await?;
+            Ok(Transport::Udp { sock, peer: None })
+        }
+        BoardAddress::UdpOut(a) => {
+            let bind: SocketAddr = if a.is_ipv4() { "0.0.0.0:0" } else { "[::]:0" }
+                .parse()
+                .map_err(std::io::Error::other)?;
+            let sock = tokio::net::UdpSocket::bind(bind).await?;
+            Ok(Transport::Udp {
+                sock,
+                peer: Some(*a),
+            })
+        }
+    }
+}
+
+async fn run_link(
+    config: BoardLinkConfig,
+    mut rx: mpsc::Receiver<Outgoing>,
+    events: mpsc::Sender<BoardEvent>,
+    stats: Arc<LinkStats>,
+) {
+    let mut backoff_s = config.reconnect_min_s.max(0.001);
+    let mut failures: u64 = 0;
+    let mut seq: u8 = 0;
+    loop {
+        match open(&config.address).await {
+            Ok(transport) => {
+                tracing::info!(address = %config.address, "board link open");
+                stats.connects.fetch_add(1, Ordering::Relaxed);
+                stats.connected.store(true, Ordering::Relaxed);
+                failures = 0;
+                backoff_s = config.reconnect_min_s.max(0.001);
+                // Commands queued while closed are stale: drop them.
+                while let Ok(o) = rx.try_recv() {
+                    if matches!(o, Outgoing::Motors { .. }) {
+                        stats.commands_dropped.fetch_add(1, Ordering::Relaxed);
+                    }
+                }
+                let _ = events.send(BoardEvent::Connected).await;
+                let reason = serve(transport, &config, &mut rx, &events, &stats, &mut seq).await;
+                stats.connected.store(false, Ordering::Relaxed);
+                match reason {
+                    None => return, // every handle dropped
+                    Some(reason) => {
+                        tracing::warn!(address = %config.address, %reason, "board link lost; motors neutral, reconnecting");
+                        stats.disconnects.fetch_add(1, Ordering::Relaxed);
+                        let _ = events.send(BoardEvent::Disconnected { reason }).await;
+                    }
+                }
+            }
+            Err(e) => {
+                failures += 1;
+                if failures == 1 || failures.is_multiple_of(20) {
+                    tracing::warn!(address = %config.address, error = %e, attempts = failures, "cannot open board link; retrying");
+                }
+            }
+        }
+        // Back-off, dropping commands meanwhile (the board is neutral by its own timeout).
+        let sleep = tokio::time::sleep(Duration::from_secs_f64(backoff_s));
+        tokio::pin!(sleep);
+        loop {
+            tokio::select! {
+                _ = &mut sleep => break,
+                o = rx.recv() => match o {
+                    None => return,
+                    Some(Outgoing::Motors { .. }) => { stats.commands_dropped.fetch_add(1, Ordering::Relaxed); }
+                    Some(Outgoing::Heartbeat { .. }) => {}
+                },
+            }
+        }
+        backoff_s = (backoff_s * 2.0).min(config.reconnect_max_s.max(backoff_s));
+    }
+}
+
+/// Where the writer sends.
+enum Writer {
+    Serial(tokio::io::WriteHalf<tokio_serial::SerialStream>),
+    Udp {
+        sock: Arc<tokio::net::UdpSocket>,
+        peer: Arc<Mutex<Option<SocketAddr>>>,
+    },
+}
+
+/// Serves one open connection: a reader task decodes frames into events, this
+/// task writes commands. Returns `None` when every handle was dropped,
+/// `Some(reason)` when the device failed.
+async fn serve(
+    transport: Transport,
+    config: &BoardLinkConfig,
+    rx: &mut mpsc::Receiver<Outgoing>,
+    events: &mpsc::Sender<BoardEvent>,
+    stats: &Arc<LinkStats>,
+    seq: &mut u8,
+) -> Option<String> {
+    let (mut writer, reader) = match transport {
+        Transport::Serial(s) => {
+            let (rd, wr) = tokio::io::split(s);
+            let r = tokio::spawn(read_serial(rd, config.home, events.clone(), stats.clone()));
+            (Writer::Serial(wr), r)
+        }
+        Transport::Udp { sock, peer } => {
+            let sock = Arc::new(sock);
+            let learn = matches!(config.address, BoardAddress::UdpIn(_));
+            let peer = Arc::new(Mutex::new(peer));
+            let r = tokio::spawn(read_udp(
+                sock.clone(),
+                peer.clone(),
+                learn,
+                config.home,
+                events.clone(),
+                stats.clone(),
+            ));
+            (Writer::Udp { sock, peer }, r)
+        }
+    };
+    tokio::pin!(reader);
+    loop {
+        tokio::select! {
+            r = &mut reader => {
+                return Some(r.unwrap_or_else(|e| format!("reader task failed: {e}")));
+            }
+            o = rx.recv() => {
+                let Some(o) = o else {
+                    reader.abort();
+                    return None;
+                };
+                let (msg, latency_from) = match o {
+                    Outgoing::Motors { time_usec, left, right, sensor_at } => (motor_command_message(time_usec, left, right), sensor_at),
+                    Outgoing::Heartbeat { armed } => (autopilot_heartbeat(armed), None),
+                };
+                let is_motor = matches!(msg, MavMessage::SET_ACTUATOR_CONTROL_TARGET(_));
+                let header = MavHeader { system_id: u32::from(SYSTEM_ID), component_id: AUTOPILOT_COMPONENT_ID, sequence: *seq };
+                *seq = seq.wrapping_add(1);
+                let bytes = encode_frame(header, &msg);
+                let res = match &mut writer {
+                    Writer::Serial(w) => w.write_all(&bytes).await,
+                    Writer::Udp { sock, peer } => {
+                        let p = *peer.lock().unwrap_or_else(|e| e.into_inner());
+                        match p {
+                            Some(p) => sock.send_to(&bytes, p).await.map(|_| ()),
+                            None => Ok(()),
+                        }
+                    }
+                };
+                match res {
+                    Ok(()) => {
+                        if is_motor {
+                            stats.commands_sent.fetch_add(1, Ordering::Relaxed);
+                        }
+                        if let Some(t0) = latency_from {
+                            stats.record_latency(t0.elapsed().as_nanos() as u64);
+                        }
+                    }
+                    Err(e) if e.kind() == std::io::ErrorKind::ConnectionRefused => {}
+                    Err(e) => {
+                        reader.abort();
+                        return Some(format!("write error: {e}"));
+                    }
+                }
+            }
+        }
+    }
+}
+
+fn handle_bytes(
+    decoder: &mut FrameDecoder,
+    bytes: &[u8],
+    home: &HomePoint,
+    events: &mpsc::Sender<BoardEvent>,
+    stats: &LinkStats,
+) {
+    let before = decoder.stats();
+    decoder.push(bytes);
+    let now = Instant::now();
+    while let Some(frame) = decoder.next_frame() {
+        if let Some(ev) = to_event(frame, home, now, stats)
+            && events.try_send(ev).is_err()
+        {
+            stats.events_dropped.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+    let after = decoder.stats();
+    if after.bad_frames() > before.bad_frames() {
+        tracing::debug!(
+            bad = after.bad_frames() - before.bad_frames(),
+            "board link: bad frames skipped"
+        );
+    }
+    stats.add_decode(before, after);
+}
+
+async fn read_serial(
+    mut rd: tokio::io::ReadHalf<tokio_serial::SerialStream>,
+    home: HomePoint,
+    events: mpsc::Sender<BoardEvent>,
+    stats: Arc<LinkStats>,
+) -> String {
+    let mut decoder = FrameDecoder::new();
+    let mut buf = vec![0u8; 4096];
+    loop {
+        match rd.read(&mut buf).await {
+            Ok(0) => return "end of file on the serial device".into(),
+            Ok(n) => handle_bytes(&mut decoder, &buf[..n], &home, &events, &stats),
+            Err(e) => return format!("read error: {e}"),
+        }
+    }
+}
+
+async fn read_udp(
+    sock: Arc<tokio::net::UdpSocket>,
+    peer: Arc<Mutex<Option<SocketAddr>>>,
+    learn_peer: bool,
+    home: HomePoint,
+    events: mpsc::Sender<BoardEvent>,
+    stats: Arc<LinkStats>,
+) -> String {
+    let mut decoder = FrameDecoder::new();
+    let mut buf = vec![0u8; 65536];
+    loop {
+        match sock.recv_from(&mut buf).await {
+            Ok((n, from)) => {
+                if learn_peer {
+                    *peer.lock().unwrap_or_else(|e| e.into_inner()) = Some(from);
+                }
+                handle_bytes(&mut decoder, &buf[..n], &home, &events, &stats);
+            }
+            // UDP reports an ICMP "port unreachable" as a refused receive: the peer is not up yet.
+            Err(e) if e.kind() == std::io::ErrorKind::ConnectionRefused => {}
+            Err(e) => return format!("udp receive error: {e}"),
+        }
+    }
+}
+
+fn to_event(frame: Frame, home: &HomePoint, now: Instant, stats: &LinkStats) -> Option<BoardEvent> {
+    if frame.header.system_id != u32::from(SYSTEM_ID) {
+        return None;
+    }
+    let r = match &frame.msg {
+        MavMessage::HIGHRES_IMU(m) => decode_imu(m).map(|x| Some(BoardEvent::Imu(x, now))),
+        MavMessage::GPS_INPUT(m) => decode_gnss(m, home).map(|x| Some(BoardEvent::Gnss(x))),
+        MavMessage::ACTUATOR_OUTPUT_STATUS(m) => {
+            decode_applied(m).map(|x| Some(BoardEvent::Applied(x)))
+        }
+        MavMessage::HEARTBEAT(h) => Ok(Some(BoardEvent::Heartbeat(BoardStatus {
+            armed: h
+                .base_mode
+                .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED),
+            fault: matches!(
+                h.system_status,
+                MavState::MAV_STATE_CRITICAL | MavState::MAV_STATE_EMERGENCY
+            ),
+        }))),
+        _ => Ok(None),
+    };
+    match r {
+        Ok(ev) => ev,
+        Err(e) => {
+            stats.rejected_messages.fetch_add(1, Ordering::Relaxed);
+            tracing::debug!(error = %e, "board message rejected");
+            None
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn hdr() -> MavHeader {
+        MavHeader {
+            system_id: 1,
+            component_id: BOARD_COMPONENT_ID,
+            sequence: 7,
+        }
+    }
+
+    fn imu_msg(t: u64) -> MavMessage {
+        MavMessage::HIGHRES_IMU(HIGHRES_IMU_DATA {
+            time_usec: t,
+            xacc: 0.5,
+            yacc: -0.1,
+            zacc: -9.81,
+            zgyro: 0.2,
+            fields_updated: HighresImuUpdatedFlags::all(),
+            ..Default::default()
+        })
+    }
+
+    #[test]
+    fn round_trip_frame_decodes_to_the_same_message() {
+        let bytes = encode_frame(hdr(), &imu_msg(123));
+        let mut d = FrameDecoder::new();
+        d.push(&bytes);
+        let f = d.next_frame().expect("one frame");
+        assert_eq!(f.header.sequence, 7);
+        let MavMessage::HIGHRES_IMU(m) = f.msg else {
+            panic!("wrong message")
+        };
+        assert_eq!(m.time_usec, 123);
+        assert!(d.next_frame().is_none());
+        assert_eq!(d.stats().bad_frames(), 0);
+    }
+
+    #[test]
+    fn frame_split_across_pushes_is_reassembled() {
+        let bytes = encode_frame(hdr(), &imu_msg(5));
+        let mut d = FrameDecoder::new();
+        for b in &bytes {
+            assert!(d.next_frame().is_none());
+            d.push(std::slice::from_ref(b));
+        }
+        assert!(d.next_frame().is_some());
+    }
+
+    #[test]
+    fn garbage_between_frames_is_skipped_and_counted() {
+        let mut stream = vec![0x00, 0x13, 0x37, 0xFD, 0x02, 0xFE, 0xFF];
+        stream.extend(encode_frame(hdr(), &imu_msg(1)));
+        stream.extend([0xAA; 50]);
+        stream.extend(encode_frame(hdr(), &imu_msg(2)));
+        let mut d = FrameDecoder::new();
+        d.push(&stream);
+        let mut times = vec![];
+        while let Some(f) = d.next_frame() {
+            if let MavMessage::HIGHRES_IMU(m) = f.msg {
+                times.push(m.time_usec);
+            }
+        }
+        assert_eq!(times, vec![1, 2]);
+        assert!(d.stats().bytes_skipped >= 50);
+    }
+
+    #[test]
+    fn crc_broken_frame_is_counted_and_the_next_one_survives() {
+        let mut bad = encode_frame(hdr(), &imu_msg(1));
+        let n = bad.len();
+        bad[n - 1] ^= 0x55;
+        bad.extend(encode_frame(hdr(), &imu_msg(2)));
+        let mut d = FrameDecoder::new();
+        d.push(&bad);
+        let f = d.next_frame().expect("second frame");
+        assert!(matches!(
+            f.msg,
+            MavMessage::HIGHRES_IMU(HIGHRES_IMU_DATA { time_usec: 2, .. })
+        ));
+        assert_eq!(d.stats().crc_errors, 1);
+    }
+
+    #[test]
+    fn truncated_frame_then_valid_frame_resyncs() {
+        let good = encode_frame(hdr(), &imu_msg(9));
+        let mut s = good[..good.len() / 2].to_vec();
+        s.extend(&good);
+        let mut d = FrameDecoder::new();
+        d.push(&s);
+        let f = d.next_frame().expect("valid frame after truncation");
+        assert!(matches!(
+            f.msg,
+            MavMessage::HIGHRES_IMU(HIGHRES_IMU_DATA { time_usec: 9, .. })
+        ));
+        assert!(d.stats().crc_errors >= 1);
+    }
+
+    #[test]
+    fn unknown_message_id_is_counted() {
+        let mut f = encode_frame(hdr(), &imu_msg(1));
+        // id 0xFFFF00 is not in the common dialect.
+        f[7] = 0x00;
+        f[8] = 0xFF;
+        f[9] = 0xFF;
+        let mut d = FrameDecoder::new();
+        d.push(&f);
+        assert!(d.next_frame().is_none());
+        assert_eq!(d.stats().unknown_ids, 1);
+    }
+
+    #[test]
+    fn mavlink1_frame_is_dropped_and_counted() {
+        let mut raw = mavlink::MAVLinkV1MessageRaw::new();
+        raw.serialize_message(hdr(), &autopilot_heartbeat(false));
+        let mut d = FrameDecoder::new();
+        d.push(raw.raw_bytes());
+        assert!(d.next_frame().is_none());
+        assert_eq!(d.stats().mavlink1_frames, 1);
+    }
+
+    #[test]
+    fn unknown_enum_value_counts_as_parse_error() {
+        // HEARTBEAT with mavtype = 250 (no such MAV_TYPE), CRC recomputed.
+        let mut f = encode_frame(hdr(), &autopilot_heartbeat(false));
+        let len = f[1] as usize;
+        f[V2_HEADER_LEN + 4] = 250; // payload: custom_mode u32, then type u8
+        let crc = mavlink::calculate_crc(&f[1..V2_HEADER_LEN + len], MavMessage::extra_crc(0));
+        f[V2_HEADER_LEN + len..V2_HEADER_LEN + len + 2].copy_from_slice(&crc.to_le_bytes());
+        let mut d = FrameDecoder::new();
+        d.push(&f);
+        assert!(d.next_frame().is_none());
+        assert_eq!(d.stats().parse_errors, 1);
+    }
+
+    #[test]
+    fn random_bytes_never_panic_and_buffer_stays_bounded() {
+        // Deterministic xorshift noise, 200 kB.
+        let mut x: u64 = 0x9E37_79B9_7F4A_7C15;
+        let mut d = FrameDecoder::new();
+        for _ in 0..200 {
+            let chunk: Vec<u8> = (0..1000)
+                .map(|_| {
+                    x ^= x << 13;
+                    x ^= x >> 7;
+                    x ^= x << 17;
+                    (x & 0xFF) as u8
+                })
+                .collect();
+            d.push(&chunk);
+            while d.next_frame().is_some() {}
+            assert!(d.buf.len() <= V2_HEADER_LEN + 255 + 2 + V2_SIGNATURE_LEN);
+        }
+    }
+
+    #[test]
+    fn propeller_map_round_trips_and_respects_direction_limits() {
+        let (fwd, rev) = (119.7, 66.7);
+        for f in [-66.7, -30.0, -1e-3, 0.0, 1e-3, 50.0, 119.7] {
+            let c = thrust_to_command(f, fwd, rev);
+            assert!((-1.0..=1.0).contains(&c));
+            let back = command_to_thrust(f64::from(c), fwd, rev);
+            assert!((back - f).abs() < 1e-4 * fwd, "{f} -> {c} -> {back}");
+        }
+        // Half thrust needs 1/sqrt(2) of full command.
+        assert!(
+            (thrust_to_command(fwd / 2.0, fwd, rev) - std::f32::consts::FRAC_1_SQRT_2).abs() < 1e-6
+        );
+        assert_eq!(thrust_to_command(500.0, fwd, rev), 1.0);
+        assert_eq!(thrust_to_command(f64::NAN, fwd, rev), 0.0);
+        assert_eq!(command_to_thrust(-2.0, fwd, rev), -rev);
+    }
+
+    #[test]
+    fn gnss_converts_to_local_metres_about_home() {
+        let home = HomePoint {
+            lat_deg: 59.9,
+            lon_deg: 10.7,
+        };
+        let (lat, lon) = home.to_geodetic_deg(100.0, -50.0);
+        let m = GPS_INPUT_DATA {
+            lat: (lat * 1e7).round() as i32,
+            lon: (lon * 1e7).round() as i32,
+            fix_type: GpsFixType::GPS_FIX_TYPE_RTK_FIXED,
+            vn: 1.0,
+            ve: 2.0,
+            horiz_accuracy: 0.02,
+            yaw: 9000,
+            ignore_flags: GpsInputIgnoreFlags::empty(),
+            ..Default::default()
+        };
+        let g = decode_gnss(&m, &home).unwrap();
+        // degE7 quantisation is 1.1 cm in latitude.
+        assert!((g.north_m.unwrap() - 100.0).abs() < 0.02);
+        assert!((g.east_m.unwrap() + 50.0).abs() < 0.02);
+        assert!((g.yaw_rad.unwrap() - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
+        assert_eq!(g.fix, GnssFix::RtkFixed);
+    }
+
+    #[test]
+    fn gnss_without_fix_has_no_position_and_yaw_36000_is_north() {
+        let home = HomePoint {
+            lat_deg: 0.0,
+            lon_deg: 0.0,
+        };
+        let m = GPS_INPUT_DATA {
+            fix_type: GpsFixType::GPS_FIX_TYPE_NO_FIX,
+            yaw: 36000,
+            ignore_flags: GpsInputIgnoreFlags::empty(),
+            ..Default::default()
+        };
+        let g = decode_gnss(&m, &home).unwrap();
+        assert_eq!(g.north_m, None);
+        assert_eq!(g.yaw_rad, Some(0.0));
+    }
+
+    #[test]
+    fn imu_nan_is_rejected_naming_the_field() {
+        let MavMessage::HIGHRES_IMU(mut m) = imu_msg(1) else {
+            unreachable!()
+        };
+        m.zgyro = f32::NAN;
+        let e = decode_imu(&m).unwrap_err();
+        assert!(matches!(e, BoardError::NotFinite { field: "zgyro", .. }));
+    }
+
+    #[test]
+    fn board_addresses_parse() {
+        assert_eq!(
+            "serial:/dev/ttyUSB0:921600"
+                .parse::<BoardAddress>()
+                .unwrap(),
+            BoardAddress::Serial {
+                path: "/dev/ttyUSB0".into(),
+                baud: 921_600
+            }
+        );
+        assert!(matches!(
+            "udpin:127.0.0.1:14600".parse::<BoardAddress>().unwrap(),
+            BoardAddress::UdpIn(_)
+        ));
+        assert!("serial:/dev/ttyUSB0".parse::<BoardAddress>().is_err());
+        assert!("serial:/dev/ttyUSB0:0".parse::<BoardAddress>().is_err());
+        assert!("tcp:1.2.3.4:5".parse::<BoardAddress>().is_err());
+    }
+}
