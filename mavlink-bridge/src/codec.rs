@@ -142,6 +142,12 @@ impl FrameDecoder {
         self.buf.extend_from_slice(bytes);
     }
 
+    /// Bytes held waiting for the rest of a frame (bounded: after
+    /// [`FrameDecoder::next_frame`] returns `None`, less than one maximum frame).
+    pub fn buffered(&self) -> usize {
+        self.buf.len()
+    }
+
     /// Declares that no more bytes of the current datagram follow: whatever is
     /// left in the buffer is a truncated frame or garbage and is dropped.
     pub fn end_of_datagram(&mut self) {

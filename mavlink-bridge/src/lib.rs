@@ -15,6 +15,7 @@
 
 pub mod board;
 pub mod codec;
+pub mod fuzzing;
 // Legacy messages (SET_MODE, MISSION_REQUEST, MISSION_ITEM, REQUEST_DATA_STREAM)
 // are deprecated in the dialect but still sent by MAVProxy and pymavlink.
 #[allow(deprecated)]

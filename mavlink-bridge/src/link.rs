@@ -191,9 +191,25 @@ async fn forward(dec: &mut FrameDecoder, peer: PeerId, ctx: &LinkCtx) -> bool {
             return false;
         }
     }
-    ctx.stats.add(&dec.stats);
-    dec.stats = LinkStats::default();
+    publish(dec, ctx);
     true
+}
+
+/// Adds a decoder's counters to the shared ones (logging what was dropped).
+fn publish(dec: &mut FrameDecoder, ctx: &LinkCtx) {
+    let d = dec.stats;
+    if d.errors() > 0 || d.bytes_skipped > 0 {
+        tracing::debug!(
+            "ground-station link dropped: {} CRC, {} unknown id, {} truncated, {} bad flags, {} garbage bytes",
+            d.crc_errors,
+            d.unknown_ids,
+            d.truncated,
+            d.bad_flags,
+            d.bytes_skipped
+        );
+    }
+    ctx.stats.add(&d);
+    dec.stats = LinkStats::default();
 }
 
 fn io_err(endpoint: &Endpoint, source: std::io::Error) -> BridgeError {
@@ -363,8 +379,7 @@ async fn udp_task(sock: Arc<UdpSocket>, fixed: Option<(SocketAddr, PeerId)>, ctx
             return;
         }
         dec.end_of_datagram();
-        ctx.stats.add(&dec.stats);
-        dec.stats = LinkStats::default();
+        publish(dec, &ctx);
     }
 }
 

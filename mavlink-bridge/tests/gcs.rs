@@ -719,3 +719,34 @@ async fn udpout_reaches_a_listening_gcs() {
     let f = d.next_frame().expect("a frame");
     assert_eq!(f.message_id, 0, "first frame is the HEARTBEAT");
 }
+
+#[tokio::test]
+async fn unknown_enum_values_are_counted_and_param_set_still_answered() {
+    let (s, mut c, v) = udp_pair().await;
+    // HEARTBEAT with MAV_TYPE 250 (no such value): counted, ignored.
+    c.send_raw(0, 50, &[0, 0, 0, 0, 250, 8, 0, 4, 3]).await;
+    // PARAM_SET with param_type 99: answered anyway (all parameters are REAL32).
+    let mut p = [0u8; 23];
+    p[0..4].copy_from_slice(&2.0f32.to_le_bytes());
+    p[4] = 1;
+    p[5] = 1;
+    p[6..15].copy_from_slice(b"WP_RADIUS");
+    p[22] = 99;
+    c.send_raw(23, 168, &p).await;
+    let val = c
+        .wait_msg("PARAM_VALUE for odd param_type", |m| match m {
+            MavMessage::PARAM_VALUE(p) if name_of(&p.param_id[..]) == "WP_RADIUS" => {
+                Some(p.param_value)
+            }
+            _ => None,
+        })
+        .await;
+    assert_eq!(val, 2.0);
+    assert_eq!(v.lock().param_get("WP_RADIUS"), Some(2.0));
+    // Service counters are published each tick: wait for them.
+    let deadline = tokio::time::Instant::now() + WAIT;
+    while s.service_stats().parse_errors < 2 && tokio::time::Instant::now() < deadline {
+        tokio::time::sleep(std::time::Duration::from_millis(20)).await;
+    }
+    assert_eq!(s.service_stats().parse_errors, 2, "{:?}", s.service_stats());
+}

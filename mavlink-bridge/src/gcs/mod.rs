@@ -144,6 +144,8 @@ pub struct Service {
     event_cursor: u64,
     boot_s: f64,
     stats: ServiceStats,
+    /// Framing errors of the links (SYS_STATUS.errors_comm), set by the server.
+    link_errors: u64,
 }
 
 impl Service {
@@ -158,12 +160,18 @@ impl Service {
             event_cursor,
             boot_s: now_s,
             stats: ServiceStats::default(),
+            link_errors: 0,
         }
     }
 
     /// Counters.
     pub fn stats(&self) -> ServiceStats {
         self.stats
+    }
+
+    /// Tells the service the links' error count (shown in SYS_STATUS.errors_comm).
+    pub fn set_link_errors(&mut self, errors: u64) {
+        self.link_errors = errors;
     }
 
     /// The vehicle handle.
@@ -209,6 +217,17 @@ impl Service {
         }
         let msg = match frame.parse() {
             Ok(m) => m,
+            // PARAM_SET with a param_type value the dialect does not know:
+            // every parameter is REAL32 anyway, so it is still answered.
+            Err(_) if frame.message_id == 23 => {
+                self.stats.parse_errors += 1;
+                match raw::param_set(frame) {
+                    Some(m) if Self::for_us(m.target_system, m.target_component) => {
+                        return self.param_set(now_s, peer, &m);
+                    }
+                    _ => return Vec::new(),
+                }
+            }
             Err(e) => {
                 self.stats.parse_errors += 1;
                 tracing::debug!("message {} from {}: {e}", frame.message_id, frame.system_id);
@@ -269,7 +288,7 @@ impl Service {
     /// least every 20 ms of `now_s`.
     pub fn tick(&mut self, now_s: f64) -> Vec<Out> {
         let mut out = Vec::new();
-        self.drain_events(&mut out);
+        self.drain_events(now_s, &mut out);
         self.upload_timeouts(now_s, &mut out);
         let due = self.streams.due(now_s);
         for id in due {
@@ -278,9 +297,10 @@ impl Service {
         out
     }
 
-    fn drain_events(&mut self, out: &mut Vec<Out>) {
+    fn drain_events(&mut self, now_s: f64, out: &mut Vec<Out>) {
         let (events, cursor) = self.vehicle.lock().events_since(self.event_cursor);
         self.event_cursor = cursor;
+        let mut reached = false;
         for e in events {
             match e.kind {
                 autopilot::vehicle::EventKind::StatusText { severity, text } => {
@@ -290,8 +310,14 @@ impl Service {
                     out.push(Out::all(MavMessage::MISSION_ITEM_REACHED(
                         mavlink::dialects::common::MISSION_ITEM_REACHED_DATA { seq },
                     )));
+                    reached = true;
                 }
             }
+        }
+        if reached {
+            // The current item changed: say so at once, as ArduPilot does.
+            let id = <mavlink::dialects::common::MISSION_CURRENT_DATA as mavlink::MessageData>::ID;
+            out.extend(self.stream_message(now_s, id).into_iter().map(Out::all));
         }
     }
 }

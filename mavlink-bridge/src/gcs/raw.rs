@@ -166,3 +166,22 @@ pub fn command_ack_payload(
     p[9] = target_component;
     p
 }
+
+/// PARAM_SET (23) read field by field, whatever its param_type byte says
+/// (taken as REAL32, the only type this vehicle has).
+pub fn param_set(f: &RawFrame) -> Option<mavlink::dialects::common::PARAM_SET_DATA> {
+    use mavlink::dialects::common::{MavParamType, PARAM_SET_DATA};
+    if f.message_id != PARAM_SET_DATA::ID {
+        return None;
+    }
+    let p = f.payload_padded(PARAM_SET_DATA::ENCODED_LEN);
+    let mut id = [0u8; 16];
+    id.copy_from_slice(&p[6..22]);
+    Some(PARAM_SET_DATA {
+        param_value: f32_at(&p, 0),
+        target_system: p[4],
+        target_component: p[5],
+        param_id: id.into(),
+        param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
+    })
+}

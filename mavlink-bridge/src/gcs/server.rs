@@ -244,6 +244,7 @@ async fn run(
                 }
             }
             _ = timer.tick() => {
+                service.set_link_errors(sender.stats.get().errors());
                 let outs = service.tick(clock());
                 sender.send(outs);
                 *service_stats.lock().unwrap_or_else(|p| p.into_inner()) = service.stats();

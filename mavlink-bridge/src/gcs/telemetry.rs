@@ -325,7 +325,8 @@ impl Service {
                     voltage_battery: u16::MAX,
                     current_battery: -1,
                     drop_rate_comm: 0,
-                    errors_comm: 0,
+                    errors_comm: (self.link_errors + self.stats.parse_errors)
+                        .min(u64::from(u16::MAX)) as u16,
                     errors_count1: 0,
                     errors_count2: 0,
                     errors_count3: 0,
