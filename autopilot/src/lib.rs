@@ -24,6 +24,7 @@ pub mod model;
 pub mod nav;
 pub mod observer;
 pub mod params;
+pub mod pipeline;
 pub mod state;
 pub mod vehicle;
 

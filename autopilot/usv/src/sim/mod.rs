@@ -1,0 +1,323 @@
+//! `usv sim` and `usv sweep`: headless, lockstep, deterministic for a seed.
+//!
+//! The loop order of one control period (STYLE.md: spelled out):
+//! 1. drain the sensor readings the plant produced since the last tick and
+//!    feed them to the estimator (or take the exact state);
+//! 2. sample the reference at t and run the pipeline (observer, controller,
+//!    allocation);
+//! 3. log the row (truth, estimate, reference, errors, thrust, disturbance, H_d);
+//! 4. hold the command and advance the plant by one control period.
+
+mod output;
+pub mod overrides;
+mod plot;
+pub mod scenario;
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use autopilot::VesselState;
+use autopilot::guidance::{Limits, Reference};
+use autopilot::nav::{GnssSample, ImuSample};
+use autopilot::pipeline::{Pipeline, StateSource};
+use clap::Args;
+use nalgebra::Vector2;
+use thiserror::Error;
+
+pub use output::{Row, Summary};
+use scenario::{Scenario, StateFrom};
+
+/// Errors of the command line; each maps to an exit code.
+#[derive(Debug, Error)]
+pub enum CliError {
+    /// Bad flags.
+    #[error("{0}")]
+    Usage(String),
+    /// A scenario, key or value is wrong: says what to set.
+    #[error("{0}")]
+    Config(String),
+    /// Writing the results failed.
+    #[error("{0}")]
+    Io(String),
+    /// The simulation itself failed (plant error, NaN).
+    #[error("{0}")]
+    Run(String),
+}
+
+impl CliError {
+    /// Exit code: 2 for anything the user must fix in the command or files, 1 otherwise.
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            CliError::Usage(_) | CliError::Config(_) => 2,
+            CliError::Io(_) | CliError::Run(_) => 1,
+        }
+    }
+}
+
+/// Flags of `usv sim` (issue 2: a contract for outside tests).
+#[derive(Debug, Args)]
+pub struct SimArgs {
+    /// Built-in scenario name (paper, bow, circle, harbor, beach) or a scenario TOML file.
+    #[arg(long)]
+    pub scenario: String,
+    /// Controller: ida-pbc or los-pid (default: the scenario's).
+    #[arg(long)]
+    pub controller: Option<String>,
+    /// Simulated duration, s (default: the scenario's).
+    #[arg(long)]
+    pub duration: Option<f64>,
+    /// Seed of the environment and sensor noise (default: the scenario's).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Folder for run.csv, summary.json and the SVG plots (created).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Override any scenario key, e.g. `--set kd=2.5 --set world.environment.current.speed_m_s=0.5`.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+}
+
+/// Flags of `usv sweep`.
+#[derive(Debug, Args)]
+pub struct SweepArgs {
+    /// Built-in scenario name or scenario TOML file.
+    #[arg(long)]
+    pub scenario: String,
+    /// The key to vary and its values, e.g. `kd=0.5,2.5` or `s22=-500,-1500`.
+    #[arg(long)]
+    pub vary: String,
+    /// Controller: ida-pbc or los-pid (default: the scenario's).
+    #[arg(long)]
+    pub controller: Option<String>,
+    /// Simulated duration, s.
+    #[arg(long)]
+    pub duration: Option<f64>,
+    /// Seed.
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Folder for sweep.json and the overlay plots (created).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Further overrides applied to every run.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+}
+
+fn scenario_sets(
+    controller: &Option<String>,
+    duration: Option<f64>,
+    seed: Option<u64>,
+    set: &[String],
+) -> Vec<String> {
+    let mut sets = Vec::new();
+    if let Some(c) = controller {
+        sets.push(format!("controller={c}"));
+    }
+    if let Some(d) = duration {
+        sets.push(format!("duration_s={d:?}"));
+    }
+    if let Some(s) = seed {
+        sets.push(format!("world.seed={s}"));
+    }
+    sets.extend(set.iter().cloned());
+    sets
+}
+
+fn check_controller(c: &Option<String>) -> Result<(), CliError> {
+    match c.as_deref() {
+        None | Some("ida-pbc") | Some("los-pid") => Ok(()),
+        Some(other) => Err(CliError::Usage(format!(
+            "--controller `{other}`: use ida-pbc or los-pid"
+        ))),
+    }
+}
+
+/// `usv sim`: runs one scenario, writes the outputs, prints the summary.
+pub fn run_sim(args: &SimArgs) -> Result<(), CliError> {
+    check_controller(&args.controller)?;
+    let sets = scenario_sets(&args.controller, args.duration, args.seed, &args.set);
+    let scenario = Scenario::load(&args.scenario, &sets)?;
+    let run = simulate(&scenario)?;
+    if let Some(dir) = &args.out {
+        output::write_run(dir, &scenario, &run)?;
+    }
+    println!(
+        "{}",
+        serde_json::to_string_pretty(&run.summary).map_err(|e| CliError::Io(e.to_string()))?
+    );
+    Ok(())
+}
+
+/// `usv sweep`: one run per value of the varied key, overlaid.
+pub fn run_sweep(args: &SweepArgs) -> Result<(), CliError> {
+    check_controller(&args.controller)?;
+    let (key, values) = args.vary.split_once('=').ok_or_else(|| {
+        CliError::Usage(format!("--vary `{}`: expected key=v1,v2,...", args.vary))
+    })?;
+    let values: Vec<&str> = values
+        .split(',')
+        .map(str::trim)
+        .filter(|v| !v.is_empty())
+        .collect();
+    if values.is_empty() {
+        return Err(CliError::Usage(format!(
+            "--vary `{}`: no values",
+            args.vary
+        )));
+    }
+    let base = scenario_sets(&args.controller, args.duration, args.seed, &args.set);
+    let mut runs = Vec::new();
+    for v in &values {
+        let mut sets = base.clone();
+        sets.push(format!("{key}={v}"));
+        let scenario = Scenario::load(&args.scenario, &sets)?;
+        let run = simulate(&scenario)?;
+        runs.push((format!("{key}={v}"), scenario, run));
+    }
+    if let Some(dir) = &args.out {
+        output::write_sweep(dir, &runs)?;
+    }
+    let summaries: Vec<serde_json::Value> = runs
+        .iter()
+        .map(|(label, _, r)| serde_json::json!({ "label": label, "summary": r.summary }))
+        .collect();
+    println!(
+        "{}",
+        serde_json::to_string_pretty(&summaries).map_err(|e| CliError::Io(e.to_string()))?
+    );
+    Ok(())
+}
+
+/// A finished run: every logged row and the summary.
+pub struct Run {
+    /// One row per control tick.
+    pub rows: Vec<Row>,
+    /// The summary printed on stdout.
+    pub summary: Summary,
+}
+
+fn to_body(s: &physics::BodyState) -> VesselState {
+    VesselState {
+        north_m: s.north_m,
+        east_m: s.east_m,
+        psi_rad: s.psi_rad,
+        u_m_s: s.u_m_s,
+        v_m_s: s.v_m_s,
+        r_rad_s: s.r_rad_s,
+    }
+}
+
+/// Runs one scenario in lockstep: the plant advances one control period per tick.
+pub fn simulate(scenario: &Scenario) -> Result<Run, CliError> {
+    let started = Instant::now();
+    let model = &scenario.pipeline.model;
+    let limits = Limits::ceiling_of(model);
+    let reference: Box<dyn Reference> = scenario
+        .reference
+        .build(&limits, None)
+        .map_err(|e| CliError::Config(format!("scenario `{}`: reference: {e}", scenario.name)))?;
+    let mut pipeline = Pipeline::new(scenario.pipeline.clone())
+        .map_err(|e| CliError::Config(format!("scenario `{}`: pipeline: {e}", scenario.name)))?;
+    let i = &scenario.initial;
+    let initial = physics::BodyState {
+        north_m: i.north_m,
+        east_m: i.east_m,
+        psi_rad: i.psi_deg.to_radians(),
+        u_m_s: i.u_m_s,
+        v_m_s: i.v_m_s,
+        r_rad_s: i.r_rad_s,
+    };
+    let mut plant = physics::Plant::new(scenario.world.clone(), initial)
+        .map_err(|e| CliError::Config(format!("scenario `{}`: world: {e}", scenario.name)))?;
+
+    let dt = scenario.pipeline.dt_s();
+    let steps = (scenario.duration_s / dt).round() as u64;
+    let mut rows = Vec::with_capacity(steps as usize + 1);
+    for k in 0..=steps {
+        let t = k as f64 * dt;
+        let readings = plant.drain_sensor_readings();
+        if scenario.state == StateFrom::Estimator {
+            for imu in &readings.imu {
+                // A rejected sample is logged by the estimator's health; the run goes on.
+                let _ = pipeline.on_imu(&imu_sample(imu));
+            }
+            for g in &readings.gnss {
+                let _ = pipeline.on_gnss(&gnss_sample(g, &scenario.world.sensors.gnss));
+            }
+        }
+        let truth = plant.truth();
+        if !truth.is_finite() {
+            return Err(CliError::Run(format!(
+                "plant state became non-finite at t = {t:.3} s"
+            )));
+        }
+        let source = match scenario.state {
+            StateFrom::Exact => StateSource::Exact(to_body(&truth)),
+            StateFrom::Estimator => StateSource::Estimator,
+        };
+        let r = reference.sample(t);
+        let out = pipeline.tick(t, dt, source, Some(r));
+        let applied = plant.applied_thrust_n();
+        let tau_d = plant.disturbance_body();
+        let cg = Vector2::new(truth.north_m, truth.east_m);
+        rows.push(Row {
+            t_s: t,
+            north_m: truth.north_m,
+            east_m: truth.east_m,
+            psi_rad: truth.psi_rad,
+            u_m_s: truth.u_m_s,
+            v_m_s: truth.v_m_s,
+            r_rad_s: truth.r_rad_s,
+            est_north_m: out.state.map_or(f64::NAN, |s| s.north_m),
+            est_east_m: out.state.map_or(f64::NAN, |s| s.east_m),
+            est_psi_rad: out.state.map_or(f64::NAN, |s| s.psi_rad),
+            ref_north_m: r.pos_m.x,
+            ref_east_m: r.pos_m.y,
+            cg_error_m: (cg - r.pos_m).norm(),
+            lookahead_error_m: out.control.tracking_error_m.norm(),
+            cmd_left_n: out.left_n,
+            cmd_right_n: out.right_n,
+            applied_left_n: applied[0],
+            applied_right_n: applied[1],
+            tau_d_u_n: tau_d.x,
+            tau_d_v_n: tau_d.y,
+            tau_d_r_n_m: tau_d.z,
+            tau_hat_u_n: out.disturbance_n.x,
+            tau_hat_v_n: out.disturbance_n.y,
+            tau_hat_r_n_m: out.disturbance_n.z,
+            hd_j: out.control.hd_j,
+            saturated: out.saturated,
+            neutral: out.neutral,
+            contacts: plant.contact_stats().events,
+        });
+        if k < steps {
+            plant
+                .step(out.left_n, out.right_n, dt)
+                .map_err(|e| CliError::Run(format!("plant step at t = {t:.3} s: {e}")))?;
+        }
+    }
+    let wall = started.elapsed().as_secs_f64();
+    let summary = Summary::from_rows(scenario, &rows, steps, wall, &scenario.world.thrusters);
+    Ok(Run { rows, summary })
+}
+
+fn imu_sample(r: &physics::ImuReading) -> ImuSample {
+    ImuSample {
+        time_s: r.time_of_validity_s,
+        gyro_z_rad_s: r.yaw_rate_rad_s,
+        accel_fwd_m_s2: r.accel_forward_m_s2,
+        accel_stbd_m_s2: r.accel_starboard_m_s2,
+    }
+}
+
+fn gnss_sample(r: &physics::GnssReading, cfg: &physics::GnssConfig) -> GnssSample {
+    GnssSample {
+        time_s: r.time_of_validity_s,
+        north_m: r.north_m,
+        east_m: r.east_m,
+        horizontal_accuracy_m: cfg.position_sigma_m,
+        velocity_ne_m_s: Some([r.velocity_north_m_s, r.velocity_east_m_s]),
+        speed_accuracy_m_s: cfg.velocity_sigma_m_s,
+        heading_rad: r.heading_rad,
+    }
+}

@@ -1,0 +1,399 @@
+//! What a run leaves behind: `run.csv`, `summary.json` and the SVG plots.
+
+use std::fs;
+use std::path::Path;
+
+use serde::Serialize;
+
+use super::plot::{Layout, Series, write_svg};
+use super::scenario::Scenario;
+use super::{CliError, Run};
+
+/// One logged control tick (a line of `run.csv`).
+#[derive(Clone, Debug, Serialize)]
+pub struct Row {
+    /// Simulated time, s.
+    pub t_s: f64,
+    /// True CG north, m.
+    pub north_m: f64,
+    /// True CG east, m.
+    pub east_m: f64,
+    /// True heading, rad.
+    pub psi_rad: f64,
+    /// True surge velocity, m/s.
+    pub u_m_s: f64,
+    /// True sway velocity, m/s.
+    pub v_m_s: f64,
+    /// True yaw rate, rad/s.
+    pub r_rad_s: f64,
+    /// Estimated CG north the controller used, m (NaN when none).
+    pub est_north_m: f64,
+    /// Estimated CG east, m (NaN when none).
+    pub est_east_m: f64,
+    /// Estimated heading, rad (NaN when none).
+    pub est_psi_rad: f64,
+    /// Reference p_d north, m.
+    pub ref_north_m: f64,
+    /// Reference p_d east, m.
+    pub ref_east_m: f64,
+    /// Distance of the true CG to p_d(t), m.
+    pub cg_error_m: f64,
+    /// Norm of the error of the point the controller steers (zeta for IDA-PBC), m.
+    pub lookahead_error_m: f64,
+    /// Left thrust asked, N.
+    pub cmd_left_n: f64,
+    /// Right thrust asked, N.
+    pub cmd_right_n: f64,
+    /// Left thrust the plant applied, N.
+    pub applied_left_n: f64,
+    /// Right thrust the plant applied, N.
+    pub applied_right_n: f64,
+    /// True disturbance, surge, N.
+    pub tau_d_u_n: f64,
+    /// True disturbance, sway, N.
+    pub tau_d_v_n: f64,
+    /// True disturbance, yaw, N m.
+    pub tau_d_r_n_m: f64,
+    /// Estimated disturbance, surge, N.
+    pub tau_hat_u_n: f64,
+    /// Estimated disturbance, sway, N.
+    pub tau_hat_v_n: f64,
+    /// Estimated disturbance, yaw, N m.
+    pub tau_hat_r_n_m: f64,
+    /// Desired Hamiltonian H_d (eq. 40), J.
+    pub hd_j: f64,
+    /// The allocator limited the request.
+    pub saturated: bool,
+    /// Motors neutral this tick.
+    pub neutral: bool,
+    /// Contact events so far.
+    pub contacts: u64,
+}
+
+impl Row {
+    fn observer_error_n(&self) -> f64 {
+        let e = [
+            self.tau_hat_u_n - self.tau_d_u_n,
+            self.tau_hat_v_n - self.tau_d_v_n,
+            self.tau_hat_r_n_m - self.tau_d_r_n_m,
+        ];
+        e.iter().map(|x| x * x).sum::<f64>().sqrt()
+    }
+}
+
+/// The JSON summary of a run (field names are a contract, issue 2).
+#[derive(Clone, Debug, Serialize)]
+pub struct Summary {
+    /// Scenario name.
+    pub scenario: String,
+    /// Controller name (`ida-pbc` or `los-pid`).
+    pub controller: String,
+    /// Seed of the world.
+    pub seed: u64,
+    /// Simulated time, s.
+    pub duration_s: f64,
+    /// Control ticks simulated.
+    pub steps: u64,
+    /// Start of the window the error metrics use, s.
+    pub settle_s: f64,
+    /// RMS distance of the true CG to p_d(t) for t >= settle_s, m.
+    pub rms_cg_error_m: f64,
+    /// Largest distance of the true CG to p_d(t) for t >= settle_s, m.
+    pub max_cg_error_m: f64,
+    /// RMS error of the point the controller steers (IDA-PBC: |zeta|, eq. 33) for t >= settle_s, m.
+    pub rms_lookahead_error_m: f64,
+    /// RMS of |tauhat - tau_d| ([N, N, N m] as one vector) for t >= settle_s.
+    pub rms_observer_error_n: f64,
+    /// Largest thrust asked of one thruster, N.
+    pub max_thrust_n: f64,
+    /// Fraction of ticks in which the allocator limited the request.
+    pub saturated_fraction: f64,
+    /// Propulsive energy: the work of the applied thrusts on the hull,
+    /// sum over ticks of (|F1 (u + B r / 2)| + |F2 (u - B r / 2)|) dt, J.
+    pub energy_j: f64,
+    /// Contact events with the shore.
+    pub collisions: u64,
+    /// Ticks with t >= settle_s where H_d rose by more than the tolerance
+    /// (1e-9 J + 1e-6 H_d: rounding of a sampled loop; meaningful in ideal scenarios).
+    pub hd_increase_count: u64,
+    /// Largest |v| seen, m/s (the sway zero dynamics must stay bounded).
+    pub max_sway_m_s: f64,
+    /// Any NaN in the logged state or commands.
+    pub nan_seen: bool,
+    /// Wall-clock time of the simulation (without writing outputs), s.
+    pub wall_time_s: f64,
+    /// Simulated seconds per wall second.
+    pub realtime_factor: f64,
+}
+
+impl Summary {
+    /// Computes the summary from the logged rows.
+    pub fn from_rows(
+        s: &Scenario,
+        rows: &[Row],
+        steps: u64,
+        wall_time_s: f64,
+        thrusters: &physics::ThrusterParams,
+    ) -> Self {
+        let dt = s.pipeline.dt_s();
+        let tail: Vec<&Row> = rows.iter().filter(|r| r.t_s >= s.settle_s - 1e-9).collect();
+        let rms = |f: &dyn Fn(&Row) -> f64| {
+            if tail.is_empty() {
+                return 0.0;
+            }
+            (tail.iter().map(|r| f(r).powi(2)).sum::<f64>() / tail.len() as f64).sqrt()
+        };
+        let half_b = thrusters.spacing_m / 2.0;
+        let energy_j = rows
+            .iter()
+            .map(|r| {
+                ((r.applied_left_n * (r.u_m_s + half_b * r.r_rad_s)).abs()
+                    + (r.applied_right_n * (r.u_m_s - half_b * r.r_rad_s)).abs())
+                    * dt
+            })
+            .sum();
+        let hd_increase_count = tail
+            .windows(2)
+            .filter(|w| w[1].hd_j > w[0].hd_j + 1e-9 + 1e-6 * w[0].hd_j.abs())
+            .count() as u64;
+        let nan_seen = rows.iter().any(|r| {
+            ![
+                r.north_m,
+                r.east_m,
+                r.psi_rad,
+                r.u_m_s,
+                r.v_m_s,
+                r.r_rad_s,
+                r.cmd_left_n,
+                r.cmd_right_n,
+                r.hd_j,
+            ]
+            .iter()
+            .all(|x| x.is_finite())
+        });
+        let duration_s = steps as f64 * dt;
+        Summary {
+            scenario: s.name.clone(),
+            controller: s.pipeline.params.controller.name().to_string(),
+            seed: s.world.seed,
+            duration_s,
+            steps,
+            settle_s: s.settle_s,
+            rms_cg_error_m: rms(&|r| r.cg_error_m),
+            max_cg_error_m: tail.iter().map(|r| r.cg_error_m).fold(0.0, f64::max),
+            rms_lookahead_error_m: rms(&|r| r.lookahead_error_m),
+            rms_observer_error_n: rms(&|r| r.observer_error_n()),
+            max_thrust_n: rows
+                .iter()
+                .map(|r| r.cmd_left_n.abs().max(r.cmd_right_n.abs()))
+                .fold(0.0, f64::max),
+            saturated_fraction: rows.iter().filter(|r| r.saturated).count() as f64
+                / rows.len().max(1) as f64,
+            energy_j,
+            collisions: rows.last().map_or(0, |r| r.contacts),
+            hd_increase_count,
+            max_sway_m_s: rows.iter().map(|r| r.v_m_s.abs()).fold(0.0, f64::max),
+            nan_seen,
+            wall_time_s,
+            realtime_factor: if wall_time_s > 0.0 {
+                duration_s / wall_time_s
+            } else {
+                f64::INFINITY
+            },
+        }
+    }
+}
+
+fn io(path: &Path, e: impl std::fmt::Display) -> CliError {
+    CliError::Io(format!("cannot write {}: {e}", path.display()))
+}
+
+fn write_csv(path: &Path, rows: &[Row]) -> Result<(), CliError> {
+    let mut w = csv::Writer::from_path(path).map_err(|e| io(path, e))?;
+    for r in rows {
+        w.serialize(r).map_err(|e| io(path, e))?;
+    }
+    w.flush().map_err(|e| io(path, e))
+}
+
+fn shore_outlines(s: &Scenario) -> Vec<Vec<(f64, f64)>> {
+    // Map view: east on the x axis, north on the y axis.
+    s.world
+        .shore
+        .polygon
+        .iter()
+        .map(|p| p.points.iter().map(|q| (q[1], q[0])).collect())
+        .collect()
+}
+
+fn pts(rows: &[Row], f: impl Fn(&Row) -> (f64, f64)) -> Vec<(f64, f64)> {
+    rows.iter().map(f).collect()
+}
+
+/// Writes `run.csv`, `summary.json` and the five SVG plots into `dir`.
+pub fn write_run(dir: &Path, s: &Scenario, run: &Run) -> Result<(), CliError> {
+    fs::create_dir_all(dir).map_err(|e| io(dir, e))?;
+    write_csv(&dir.join("run.csv"), &run.rows)?;
+    let summary = serde_json::to_string_pretty(&run.summary).map_err(|e| io(dir, e))?;
+    fs::write(dir.join("summary.json"), summary + "\n").map_err(|e| io(dir, e))?;
+    let rows = &run.rows;
+    let title = |what: &str| format!("{what}: {} ({})", s.name, run.summary.controller);
+    write_svg(
+        &dir.join("trajectory.svg"),
+        &Layout {
+            title: &title("Trajectory"),
+            x_label: "east (m)",
+            y_label: "north (m)",
+            equal_axes: true,
+        },
+        &[
+            Series::dashed(
+                "reference p_d",
+                pts(rows, |r| (r.ref_east_m, r.ref_north_m)),
+                1,
+            ),
+            Series::solid("boat CG", pts(rows, |r| (r.east_m, r.north_m)), 0),
+        ],
+        &shore_outlines(s),
+    )?;
+    write_svg(
+        &dir.join("errors.svg"),
+        &Layout {
+            title: &title("Tracking error"),
+            x_label: "time (s)",
+            y_label: "error (m)",
+            equal_axes: false,
+        },
+        &[
+            Series::solid(
+                "x error (north)",
+                pts(rows, |r| (r.t_s, r.north_m - r.ref_north_m)),
+                0,
+            ),
+            Series::solid(
+                "y error (east)",
+                pts(rows, |r| (r.t_s, r.east_m - r.ref_east_m)),
+                1,
+            ),
+            Series::dashed(
+                "look-ahead |zeta|",
+                pts(rows, |r| (r.t_s, r.lookahead_error_m)),
+                2,
+            ),
+        ],
+        &[],
+    )?;
+    write_svg(
+        &dir.join("disturbance.svg"),
+        &Layout {
+            title: &title("Disturbance estimation error"),
+            x_label: "time (s)",
+            y_label: "tauhat - tau_d (N, N m)",
+            equal_axes: false,
+        },
+        &[
+            Series::solid(
+                "surge (N)",
+                pts(rows, |r| (r.t_s, r.tau_hat_u_n - r.tau_d_u_n)),
+                0,
+            ),
+            Series::solid(
+                "sway (N)",
+                pts(rows, |r| (r.t_s, r.tau_hat_v_n - r.tau_d_v_n)),
+                1,
+            ),
+            Series::solid(
+                "yaw (N m)",
+                pts(rows, |r| (r.t_s, r.tau_hat_r_n_m - r.tau_d_r_n_m)),
+                2,
+            ),
+        ],
+        &[],
+    )?;
+    write_svg(
+        &dir.join("thrust.svg"),
+        &Layout {
+            title: &title("Thrust"),
+            x_label: "time (s)",
+            y_label: "thrust (N)",
+            equal_axes: false,
+        },
+        &[
+            Series::dashed("left asked", pts(rows, |r| (r.t_s, r.cmd_left_n)), 0),
+            Series::dashed("right asked", pts(rows, |r| (r.t_s, r.cmd_right_n)), 1),
+            Series::solid("left applied", pts(rows, |r| (r.t_s, r.applied_left_n)), 0),
+            Series::solid(
+                "right applied",
+                pts(rows, |r| (r.t_s, r.applied_right_n)),
+                1,
+            ),
+        ],
+        &[],
+    )?;
+    write_svg(
+        &dir.join("energy.svg"),
+        &Layout {
+            title: &title("Desired Hamiltonian H_d (eq. 40)"),
+            x_label: "time (s)",
+            y_label: "H_d (J)",
+            equal_axes: false,
+        },
+        &[Series::solid("H_d", pts(rows, |r| (r.t_s, r.hd_j)), 4)],
+        &[],
+    )?;
+    Ok(())
+}
+
+/// Writes `sweep.json`, `sweep_trajectory.svg` and `sweep_errors.svg` into `dir`.
+pub fn write_sweep(dir: &Path, runs: &[(String, Scenario, Run)]) -> Result<(), CliError> {
+    fs::create_dir_all(dir).map_err(|e| io(dir, e))?;
+    let summaries: Vec<serde_json::Value> = runs
+        .iter()
+        .map(|(label, _, r)| serde_json::json!({ "label": label, "summary": r.summary }))
+        .collect();
+    let text = serde_json::to_string_pretty(&summaries).map_err(|e| io(dir, e))?;
+    fs::write(dir.join("sweep.json"), text + "\n").map_err(|e| io(dir, e))?;
+    let Some((_, first, first_run)) = runs.first() else {
+        return Ok(());
+    };
+    let mut traj = vec![Series::dashed(
+        "reference p_d",
+        pts(&first_run.rows, |r| (r.ref_east_m, r.ref_north_m)),
+        7,
+    )];
+    let mut errs = Vec::new();
+    for (i, (label, _, run)) in runs.iter().enumerate() {
+        traj.push(Series::solid(
+            label.clone(),
+            pts(&run.rows, |r| (r.east_m, r.north_m)),
+            i,
+        ));
+        errs.push(Series::solid(
+            label.clone(),
+            pts(&run.rows, |r| (r.t_s, r.cg_error_m)),
+            i,
+        ));
+    }
+    write_svg(
+        &dir.join("sweep_trajectory.svg"),
+        &Layout {
+            title: &format!("Sweep: {}", first.name),
+            x_label: "east (m)",
+            y_label: "north (m)",
+            equal_axes: true,
+        },
+        &traj,
+        &shore_outlines(first),
+    )?;
+    write_svg(
+        &dir.join("sweep_errors.svg"),
+        &Layout {
+            title: &format!("Sweep: {} CG error", first.name),
+            x_label: "time (s)",
+            y_label: "|p - p_d| (m)",
+            equal_axes: false,
+        },
+        &errs,
+        &[],
+    )
+}
