@@ -329,9 +329,14 @@ async fn udp_task(sock: Arc<UdpSocket>, fixed: Option<(SocketAddr, PeerId)>, ctx
     loop {
         let (n, from) = match sock.recv_from(&mut buf).await {
             Ok(x) => x,
-            Err(e) => {
-                // ICMP port unreachable on udpout while no GCS listens: normal.
+            Err(e) if e.kind() == std::io::ErrorKind::ConnectionRefused => {
+                // ICMP port unreachable on udpout while no GCS listens: normal,
+                // not a link error.
                 tracing::trace!("udp recv: {e}");
+                continue;
+            }
+            Err(e) => {
+                tracing::debug!("udp recv: {e}");
                 let d = LinkStats {
                     io_errors: 1,
                     ..Default::default()

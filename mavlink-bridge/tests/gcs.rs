@@ -750,3 +750,17 @@ async fn unknown_enum_values_are_counted_and_param_set_still_answered() {
     }
     assert_eq!(s.service_stats().parse_errors, 2, "{:?}", s.service_stats());
 }
+
+#[tokio::test]
+async fn udpout_without_listener_is_not_a_link_error() {
+    // Reserve a port and close it, so nothing listens there.
+    let port = {
+        let s = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        s.local_addr().unwrap().port()
+    };
+    let s = server(&[&format!("udpout:127.0.0.1:{port}")], vehicle()).await;
+    // Several heartbeats go out (1 Hz) and bounce as ICMP port unreachable.
+    tokio::time::sleep(std::time::Duration::from_millis(2200)).await;
+    assert_eq!(s.link_stats().io_errors, 0, "{:?}", s.link_stats());
+    assert!(!s.is_finished(), "the server keeps running");
+}
