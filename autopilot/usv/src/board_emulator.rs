@@ -277,9 +277,9 @@ impl PtyLink {
     }
 
     /// Writes everything or fails; a full buffer (nobody reading) waits at
-    /// most 100 ms and then drops the rest, like a UART with no listener.
+    /// most 5 ms and then drops the rest, like a UART with no listener.
     async fn write_all(&self, mut data: &[u8]) -> io::Result<()> {
-        let deadline = Instant::now() + Duration::from_millis(100);
+        let deadline = Instant::now() + Duration::from_millis(5);
         while !data.is_empty() {
             let ready = tokio::time::timeout_at(deadline, self.master.writable()).await;
             let Ok(g) = ready else { return Ok(()) };

@@ -85,7 +85,10 @@ pub fn parse_speedup(x: f64) -> Result<Option<f64>, CliError> {
 /// The default simulated world: calm harbour, RTK GNSS with dual-antenna
 /// heading (so the estimator aligns at rest), the embedded map.
 pub fn default_world(seed: u64) -> Result<WorldConfig, CliError> {
-    let mut w = WorldConfig { seed, ..WorldConfig::default() };
+    let mut w = WorldConfig {
+        seed,
+        ..WorldConfig::default()
+    };
     w.sensors.gnss.dual_antenna_heading = true;
     w.shore = ShoreMap::from_toml_str(DEFAULT_MAP).map_err(cfg_err)?;
     Ok(w)
@@ -673,3 +676,6 @@ mod tests {
         assert!(parse_http("localhost").is_err());
     }
 }
+
+#[cfg(test)]
+mod link_tests;

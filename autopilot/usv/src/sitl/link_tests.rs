@@ -1,0 +1,416 @@
+//! Board link and lockstep tests: the emulator on a pty against the
+//! autopilot's serial board link, and whole SITL sessions in-process.
+//! Simulated time for every bound; every wait has a wall-clock timeout.
+
+use std::path::Path;
+use std::sync::atomic::Ordering;
+use std::time::Duration;
+
+use autopilot::vehicle::Mode;
+use mavlink_bridge::board::{BoardAddress, BoardEvent, BoardLink, BoardLinkConfig, HomePoint};
+use physics::BodyState;
+use tokio::sync::mpsc;
+
+use super::*;
+use crate::board_emulator::{EmulatorConfig, EmulatorHandle, EmulatorTransport};
+
+const WAIT: Duration = Duration::from_secs(20);
+const HOME: [f64; 2] = DEFAULT_HOME;
+
+fn emulator(dir: &Path, lockstep: bool, speedup: Option<f64>) -> EmulatorHandle {
+    let world = default_world(3).expect("world");
+    board_emulator::spawn(EmulatorConfig {
+        thrust_fwd_max_n: world.thrusters.forward_max_n,
+        thrust_rev_max_n: world.thrusters.reverse_max_n,
+        gnss_h_acc_m: 0.02,
+        world,
+        initial: BodyState::default(),
+        home: GeoPoint::new(HOME[0], HOME[1], 0.0),
+        loop_rate_hz: 50.0,
+        speedup,
+        lockstep,
+        lockstep_timeout_s: 1.0,
+        transport: EmulatorTransport::Pty {
+            link_path: dir.join("board.tty"),
+        },
+        truth: None,
+    })
+    .expect("emulator")
+}
+
+fn link(dir: &Path) -> (BoardLink, mpsc::Receiver<BoardEvent>) {
+    let addr = BoardAddress::Serial {
+        path: dir.join("board.tty").display().to_string(),
+        baud: SITL_BAUD,
+    };
+    BoardLink::spawn(BoardLinkConfig::new(
+        addr,
+        HomePoint {
+            lat_deg: HOME[0],
+            lon_deg: HOME[1],
+        },
+    ))
+}
+
+/// Next event matching `f`, or panic after the wall-clock backstop.
+async fn wait_event(
+    rx: &mut mpsc::Receiver<BoardEvent>,
+    what: &str,
+    mut f: impl FnMut(&BoardEvent) -> bool,
+) -> BoardEvent {
+    tokio::time::timeout(WAIT, async {
+        loop {
+            match rx.recv().await {
+                Some(e) if f(&e) => return e,
+                Some(_) => {}
+                None => panic!("board link closed while waiting for {what}"),
+            }
+        }
+    })
+    .await
+    .unwrap_or_else(|_| panic!("timed out waiting for {what}"))
+}
+
+/// Drives the link as an autopilot would: armed heartbeat and a command on every board marker.
+fn spawn_commander(
+    board: BoardLink,
+    mut rx: mpsc::Receiver<BoardEvent>,
+    command: f32,
+) -> mpsc::Receiver<BoardEvent> {
+    let (tx, out) = mpsc::channel(10_000);
+    tokio::spawn(async move {
+        while let Some(ev) = rx.recv().await {
+            if let BoardEvent::Applied(a) = &ev {
+                board.send_heartbeat(true);
+                board.send_motors(a.time_usec, command, command, None);
+            }
+            if tx.send(ev).await.is_err() {
+                return;
+            }
+        }
+    });
+    out
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn pty_round_trip_sensors_in_commands_out() {
+    let dir = tempfile::tempdir().unwrap();
+    let emu = emulator(dir.path(), false, Some(20.0));
+    let (board, rx) = link(dir.path());
+    let mut rx = spawn_commander(board.clone(), rx, 0.5);
+    wait_event(&mut rx, "Connected", |e| matches!(e, BoardEvent::Connected)).await;
+    let BoardEvent::Imu(imu, _) =
+        wait_event(&mut rx, "HIGHRES_IMU", |e| matches!(e, BoardEvent::Imu(..))).await
+    else {
+        unreachable!()
+    };
+    assert!(
+        imu.yaw_rate_rad_s.abs() < 0.1,
+        "at rest the gyro reads bias + noise only: {}",
+        imu.yaw_rate_rad_s
+    );
+    let BoardEvent::Gnss(g) =
+        wait_event(&mut rx, "GPS_INPUT", |e| matches!(e, BoardEvent::Gnss(_))).await
+    else {
+        unreachable!()
+    };
+    // The hull starts at the origin; RTK noise is centimetres.
+    assert!(
+        g.north_m.unwrap().abs() < 0.5 && g.east_m.unwrap().abs() < 0.5,
+        "{g:?}"
+    );
+    assert!(
+        g.yaw_rad.is_some(),
+        "the default world has a dual-antenna heading"
+    );
+    wait_event(&mut rx, "board HEARTBEAT", |e| {
+        matches!(e, BoardEvent::Heartbeat(_))
+    })
+    .await;
+    // Command 0.5 each side is 0.25 of full forward thrust (propeller model);
+    // after a few thruster time constants the board reports it as applied.
+    let want = 0.25 * emu_fwd_max();
+    let BoardEvent::Applied(a) = wait_event(&mut rx, "applied thrust near 0.25 F_max", |e| {
+        matches!(e, BoardEvent::Applied(a) if (a.left_n - want).abs() < 0.02 * want && (a.right_n - want).abs() < 0.02 * want)
+    })
+    .await
+    else {
+        unreachable!()
+    };
+    assert!(a.time_usec > 0);
+    let truth = emu.truth();
+    assert!(
+        truth.state.u_m_s > 0.0,
+        "both thrusters forward move the hull forward: {:?}",
+        truth.state
+    );
+    assert_eq!(board.stats().decode().bad_frames(), 0);
+    assert!(board.stats().commands_sent.load(Ordering::Relaxed) > 0);
+    emu.stop();
+}
+
+fn emu_fwd_max() -> f64 {
+    default_world(3).unwrap().thrusters.forward_max_n
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn board_goes_neutral_300_ms_after_the_last_command() {
+    let dir = tempfile::tempdir().unwrap();
+    let emu = emulator(dir.path(), false, Some(10.0));
+    let (board, mut rx) = link(dir.path());
+    wait_event(&mut rx, "Connected", |e| matches!(e, BoardEvent::Connected)).await;
+    // Command for 1 s of simulated time, then stop.
+    let clock = emu.clock();
+    let mut truth = emu.truth_watch();
+    let mut last_sent_s = 0.0;
+    while clock.now_s() < 1.0 {
+        if let BoardEvent::Applied(a) =
+            wait_event(&mut rx, "marker", |e| matches!(e, BoardEvent::Applied(_))).await
+        {
+            board.send_heartbeat(true);
+            board.send_motors(a.time_usec, 0.6, 0.6, None);
+            last_sent_s = clock.now_s();
+        }
+    }
+    // Watch every truth row until the command in use drops to neutral.
+    let mut neutral_at = None;
+    let mut last_nonzero_at = 0.0;
+    tokio::time::timeout(WAIT, async {
+        loop {
+            truth.changed().await.expect("emulator alive");
+            let r = *truth.borrow_and_update();
+            if r.command == [0.0, 0.0] {
+                neutral_at = Some(r.t_s);
+                break;
+            }
+            last_nonzero_at = r.t_s;
+        }
+    })
+    .await
+    .expect("board went neutral");
+    let neutral_at = neutral_at.unwrap();
+    let silence = neutral_at - last_sent_s;
+    // 300 ms after the last command received, within one 20 ms tick each
+    // side (the emulator stamps receipt at its own step).
+    assert!(
+        (0.28..=0.36).contains(&silence),
+        "neutral {silence:.3} s after the last command (sent at {last_sent_s:.3}, last non-zero step {last_nonzero_at:.3})"
+    );
+    assert!(
+        last_nonzero_at - last_sent_s >= 0.26,
+        "still driving until the timeout: last non-zero {last_nonzero_at:.3}"
+    );
+    assert!(emu.stats().neutral_steps.load(Ordering::Relaxed) > 0);
+    emu.stop();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn unplug_replug_is_survived_neutral_meanwhile() {
+    let dir = tempfile::tempdir().unwrap();
+    let emu = emulator(dir.path(), false, Some(10.0));
+    let (board, rx) = link(dir.path());
+    let mut rx = spawn_commander(board.clone(), rx, 0.5);
+    wait_event(&mut rx, "Connected", |e| matches!(e, BoardEvent::Connected)).await;
+    wait_event(
+        &mut rx,
+        "thrust applied",
+        |e| matches!(e, BoardEvent::Applied(a) if a.left_n > 1.0),
+    )
+    .await;
+
+    emu.unplug();
+    wait_event(&mut rx, "Disconnected", |e| {
+        matches!(e, BoardEvent::Disconnected { .. })
+    })
+    .await;
+    assert!(!board.stats().is_connected());
+    assert!(
+        !dir.path().join("board.tty").exists(),
+        "the device node vanished"
+    );
+    // While unplugged the board's own timeout stops the thrusters.
+    let clock = emu.clock();
+    let t_unplug = clock.now_s();
+    tokio::time::timeout(WAIT, clock.sleep_until(t_unplug + 0.6))
+        .await
+        .expect("sim time runs while unplugged");
+    assert_eq!(
+        emu.truth().command,
+        [0.0, 0.0],
+        "neutral 0.6 s after unplugging"
+    );
+
+    emu.replug();
+    wait_event(&mut rx, "Connected again", |e| {
+        matches!(e, BoardEvent::Connected)
+    })
+    .await;
+    let t_connect_us = clock.now_us();
+    // Frames buffered in the new pty before the autopilot opened it arrive
+    // first; then the board applies fresh commands again.
+    wait_event(
+        &mut rx,
+        "thrust applied again",
+        |e| matches!(e, BoardEvent::Applied(a) if a.time_usec > t_connect_us && a.left_n > 5.0),
+    )
+    .await;
+    let t = emu.truth();
+    assert!(t.command[0] > 0.4, "commands flow again: {t:?}");
+    assert!(board.stats().connects.load(Ordering::Relaxed) >= 2);
+    assert_eq!(board.stats().disconnects.load(Ordering::Relaxed), 1);
+    emu.stop();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn garbage_on_the_board_link_is_counted_and_survived() {
+    let dir = tempfile::tempdir().unwrap();
+    let emu = emulator(dir.path(), false, Some(10.0));
+    let (board, mut rx) = link(dir.path());
+    wait_event(&mut rx, "Connected", |e| matches!(e, BoardEvent::Connected)).await;
+    wait_event(&mut rx, "IMU", |e| matches!(e, BoardEvent::Imu(..))).await;
+    // Random bytes, a CRC-broken frame, a truncated frame, a MAVLink 1 frame.
+    let mut x: u32 = 12345;
+    let noise: Vec<u8> = (0..5000)
+        .map(|_| {
+            x = x.wrapping_mul(1_103_515_245).wrapping_add(12345);
+            (x >> 16) as u8
+        })
+        .collect();
+    let hb = mavlink_bridge::board::autopilot_heartbeat(false);
+    let header = mavlink::MavHeader {
+        system_id: 1,
+        component_id: 158,
+        sequence: 0,
+    };
+    let mut broken = mavlink_bridge::board::encode_frame(header, &hb);
+    let n = broken.len();
+    broken[n - 2] ^= 0xFF;
+    let good = mavlink_bridge::board::encode_frame(header, &hb);
+    let mut v1 = mavlink::MAVLinkV1MessageRaw::new();
+    v1.serialize_message(header, &hb);
+    for _ in 0..5 {
+        emu.inject_garbage(noise.clone());
+        emu.inject_garbage(broken.clone());
+        emu.inject_garbage(good[..good.len() / 2].to_vec());
+        emu.inject_garbage(v1.raw_bytes().to_vec());
+    }
+    // The stream resyncs: fresh IMU samples keep coming after the garbage.
+    let before = tokio::time::timeout(WAIT, async {
+        loop {
+            let d = board.stats().decode();
+            if d.crc_errors >= 5 && d.mavlink1_frames >= 1 {
+                return d;
+            }
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+    })
+    .await
+    .expect("bad frames counted");
+    let mut imu_after = 0;
+    while imu_after < 20 {
+        if let BoardEvent::Imu(..) = wait_event(&mut rx, "IMU after garbage", |e| {
+            matches!(e, BoardEvent::Imu(..))
+        })
+        .await
+        {
+            imu_after += 1;
+        }
+    }
+    assert!(before.bytes_skipped > 1000, "noise skipped: {before:?}");
+    assert!(board.stats().is_connected());
+    emu.stop();
+}
+
+fn sitl_options(dir: &Path, speedup: Option<f64>) -> SitlOptions {
+    let mut cfg = UsvConfig::default();
+    // No ground station in these runs: its failsafe would end the mission.
+    cfg.params.insert("FS_GCS_ENABLE".into(), 0.0);
+    SitlOptions {
+        cfg,
+        speedup,
+        seed: 11,
+        home: HOME,
+        map: None,
+        gcs: vec![],
+        http: None,
+        run_dir: dir.to_path_buf(),
+        param_path: dir.join("params.parm"),
+    }
+}
+
+/// Arms and sends the boat to a point 15 m north once the estimate is good,
+/// deterministically on the loop's own tick.
+fn guided_hook() -> runtime::TickHook {
+    let mut done = false;
+    Box::new(move |t, v| {
+        if !done && t >= 2.0 {
+            let target = autopilot::geo::to_global(&v.origin(), 15.0, 3.0).expect("in range");
+            let armed = v.arm(t, true);
+            let mode = v.set_mode(t, Mode::Guided);
+            let goto = v.guided_goto(t, target, true);
+            assert!(
+                armed.is_ok() && mode.is_ok() && goto.is_ok(),
+                "arm {armed:?} mode {mode:?} goto {goto:?}"
+            );
+            done = true;
+        }
+    })
+}
+
+async fn run_session(dir: &Path, speedup: Option<f64>, until_s: f64) -> (Vec<String>, LoopReport) {
+    let s = start_sitl(sitl_options(dir, speedup), Some(guided_hook()))
+        .await
+        .expect("session");
+    let clock = s.emulator.clock();
+    tokio::time::timeout(Duration::from_secs(120), clock.sleep_until(until_s))
+        .await
+        .expect("simulated time advanced");
+    let report = s.stop().await.expect("stopped");
+    let csv = std::fs::read_to_string(dir.join("truth.csv")).expect("truth.csv");
+    let rows: Vec<String> = csv.lines().map(str::to_string).collect();
+    (rows, report)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn lockstep_truth_is_identical_at_two_speedups() {
+    let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let until = 12.0;
+    let (fast, rf) = run_session(a.path(), None, until).await;
+    let (slow, rs) = run_session(b.path(), Some(25.0), until).await;
+    let n = (until * 50.0) as usize; // rows up to `until` (header + one per tick)
+    assert!(
+        fast.len() > n && slow.len() > n,
+        "rows {} and {}",
+        fast.len(),
+        slow.len()
+    );
+    for i in 0..n {
+        assert_eq!(fast[i], slow[i], "truth differs at row {i}");
+    }
+    // Not vacuous: the boat went a fair way towards the target.
+    let last: Vec<f64> = fast[n - 1].split(',').map(|x| x.parse().unwrap()).collect();
+    assert!(last[1] > 3.0, "moved north under IDA-PBC: {}", fast[n - 1]);
+    assert_eq!(
+        rf.barrier_misses + rs.barrier_misses,
+        0,
+        "lockstep never timed out"
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn parameters_persist_across_sessions() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = start_sitl(sitl_options(dir.path(), None), None)
+        .await
+        .expect("session");
+    let changed = s.vehicle.with(|v| v.param_set(0.0, "WP_SPEED", 1.25));
+    assert!(changed.is_ok(), "{changed:?}");
+    s.stop().await.expect("stopped");
+    let stored = param_file::load(&dir.path().join("params.parm")).unwrap();
+    assert_eq!(stored["WP_SPEED"], 1.25);
+    let s = start_sitl(sitl_options(dir.path(), None), None)
+        .await
+        .expect("second session");
+    assert_eq!(s.vehicle.with(|v| v.param_get("WP_SPEED")), Some(1.25));
+    s.stop().await.expect("stopped");
+}
