@@ -76,8 +76,8 @@ function logLine(text, severity, tS) {
 
 // ---------------------------------------------------------------- map
 const map = $('map');
-const view = { cx: 0, cy: 0, s: 10, w: 800, h: 500, fitted: false };
-const scene = { status: null, mapInfo: null, active: [], pending: [], trail: [] };
+const view = { cx: 0, cy: 0, s: 10, w: 800, h: 500, fitted: false, userMoved: false };
+const scene = { status: null, mapInfo: null, active: [], pending: [], trail: [], revision: '' };
 const TRAIL_MAX = 4000;
 
 function el(tag, attrs, parent) {
@@ -196,11 +196,13 @@ function drawStatic() {
 }
 
 function fitView() {
+  // The reference paths and the boat; the fence and shore only when there is
+  // nothing else (they are often much larger than the path).
   const all = [...scene.active, ...scene.pending];
   const st = scene.status;
   if (st && st.estimate) all.push([st.estimate.north_m, st.estimate.east_m]);
   const mi = scene.mapInfo;
-  if (mi) for (const z of mi.fence || []) {
+  if (all.length < 2 && mi) for (const z of mi.fence || []) {
     if (z.kind === 'polygon') all.push(...z.vertices_m);
     else { const [n, e] = z.center_m; all.push([n - z.radius_m, e - z.radius_m], [n + z.radius_m, e + z.radius_m]); }
   }
@@ -209,9 +211,9 @@ function fitView() {
   for (const [n, e] of all) { n0 = Math.min(n0, n); n1 = Math.max(n1, n); e0 = Math.min(e0, e); e1 = Math.max(e1, e); }
   const spanE = Math.max(e1 - e0, 10), spanN = Math.max(n1 - n0, 10);
   const r = map.getBoundingClientRect();
-  view.s = 0.85 * Math.min(Math.max(r.width, 10) / spanE, Math.max(r.height, 10) / spanN);
+  view.s = 0.8 * Math.min(Math.max(r.width, 10) / spanE, Math.max(r.height, 10) / spanN);
   view.cx = (e0 + e1) / 2; view.cy = -(n0 + n1) / 2;
-  view.fitted = true;
+  view.fitted = true; view.userMoved = false;
   applyView(); drawScene();
 }
 
@@ -221,7 +223,7 @@ map.addEventListener('pointerdown', (ev) => { drag = { x: ev.clientX, y: ev.clie
 map.addEventListener('pointermove', (ev) => {
   if (!drag) return;
   view.cx = drag.cx - (ev.clientX - drag.x) / view.s; view.cy = drag.cy - (ev.clientY - drag.y) / view.s;
-  $('follow').checked = false; applyView();
+  $('follow').checked = false; view.userMoved = true; applyView();
 });
 map.addEventListener('pointerup', () => { drag = null; map.classList.remove('dragging'); });
 map.addEventListener('wheel', (ev) => {
@@ -231,7 +233,7 @@ map.addEventListener('wheel', (ev) => {
   const f = Math.exp(-ev.deltaY * 0.0015);
   view.s = Math.min(Math.max(view.s * f, 0.05), 400);
   view.cx = mx - (ev.clientX - r.left - view.w / 2) / view.s; view.cy = my - (ev.clientY - r.top - view.h / 2) / view.s;
-  applyView(); drawScene();
+  view.userMoved = true; applyView(); drawScene();
 }, { passive: false });
 $('fit').addEventListener('click', fitView);
 $('clear-trail').addEventListener('click', () => { scene.trail = []; drawScene(); });
@@ -288,6 +290,7 @@ class StripChart {
     });
     let lx = padL + 4;
     this.series.forEach((s, i) => {
+      if (s.legend === false) return;
       const last = d.length ? d[d.length - 1].v[i] : null;
       const label = s.name + ' ' + fmt(last, s.digits === undefined ? 2 : s.digits);
       g.fillStyle = s.color; g.fillRect(lx, 6, 10, 3);
@@ -301,8 +304,8 @@ const plots = [
   new StripChart($('plot-err'), [
     { name: 'CG', color: '#60a5fa' }, { name: 'look-ahead', color: '#f472b6' }], 60),
   new StripChart($('plot-thr'), [
-    { name: 'F1 left', color: '#34d399', digits: 1 }, { name: 'F2 right', color: '#fbbf24', digits: 1 },
-    { name: 'F1 appl.', color: '#34d399', dash: [3, 3], digits: 1 }, { name: 'F2 appl.', color: '#fbbf24', dash: [3, 3], digits: 1 }], 60),
+    { name: 'F1 port', color: '#34d399', digits: 1 }, { name: 'F2 stbd', color: '#fbbf24', digits: 1 },
+    { name: 'applied', color: '#34d399', dash: [3, 3], digits: 1, legend: false }, { name: 'applied', color: '#fbbf24', dash: [3, 3], digits: 1, legend: false }], 60),
   new StripChart($('plot-dist'), [
     { name: 'surge N', color: '#a78bfa', digits: 1 }, { name: 'sway N', color: '#38bdf8', digits: 1 },
     { name: 'yaw N·m', color: '#fb7185', digits: 1 }], 60),
@@ -401,8 +404,13 @@ async function refreshTrajectory() {
   const toPts = (t) => (t && t.preview ? t.preview.map((p) => [p.north_m, p.east_m]) : []);
   scene.active = toPts(r.json.active);
   scene.pending = toPts(r.json.pending);
+  // A new trajectory re-frames the map, unless the user has moved it.
+  const rev = [r.json.active, r.json.pending].map((t) => (t ? t.revision : 0)).join('/');
+  if (rev !== scene.revision) { scene.revision = rev; if (!view.userMoved) view.fitted = false; }
+  $('ref-path').dataset.revision = r.json.active ? r.json.active.revision : '';
   $('traj-state').textContent = 'active: ' + describeTraj(r.json.active) + (r.json.pending ? ' · uploaded: ' + describeTraj(r.json.pending) : '');
   $('traj-go').disabled = !r.json.pending;
+  if (!view.fitted && scene.status) fitView();
   drawScene();
 }
 

@@ -292,3 +292,121 @@ pub struct CommandResult {
     /// Armed after the command.
     pub armed: bool,
 }
+
+/// True when every number of a group is finite.
+trait AllFinite {
+    fn all_finite(&self) -> bool;
+}
+
+macro_rules! all_finite {
+    ($t:ty => $($f:ident),+ ; $($o:ident),*) => {
+        impl AllFinite for $t {
+            fn all_finite(&self) -> bool {
+                true $(&& self.$f.is_finite())+ $(&& self.$o.is_none_or(f64::is_finite))*
+            }
+        }
+    };
+}
+
+all_finite!(Estimate => north_m, east_m, heading_deg, u_m_s, v_m_s, r_rad_s, speed_m_s; lat_deg, lon_deg);
+all_finite!(NePoint => north_m, east_m;);
+all_finite!(ReferencePoint => north_m, east_m, vel_north_m_s, vel_east_m_s, t_s;);
+all_finite!(TrackingError => cg_m, lookahead_m, north_m, east_m;);
+all_finite!(Disturbance => surge_n, sway_n, yaw_n_m;);
+
+fn finite_group<T: AllFinite>(g: Option<T>) -> Option<T> {
+    g.filter(AllFinite::all_finite)
+}
+
+fn finite_or_none(x: Option<f64>) -> Option<f64> {
+    x.filter(|v| v.is_finite())
+}
+
+fn finite_or_zero(x: f64) -> f64 {
+    if x.is_finite() { x } else { 0.0 }
+}
+
+impl StatusSnapshot {
+    /// The snapshot with every non-finite number removed, so it always
+    /// matches its schema (JSON has no NaN; serde_json would write `null`
+    /// where a number is promised). A group with a non-finite member
+    /// (estimate, reference, ...) becomes `null` as a whole ("unknown");
+    /// a non-finite thrust or time becomes 0.
+    pub fn sanitized(mut self) -> Self {
+        self.time_s = finite_or_zero(self.time_s);
+        self.estimate = finite_group(self.estimate);
+        self.reference = finite_group(self.reference);
+        self.lookahead = finite_group(self.lookahead);
+        self.tracking_error = finite_group(self.tracking_error);
+        self.disturbance = finite_group(self.disturbance);
+        self.energy_j = finite_or_none(self.energy_j);
+        let t = &mut self.thrust;
+        t.left_n = finite_or_zero(t.left_n);
+        t.right_n = finite_or_zero(t.right_n);
+        t.max_forward_n = finite_or_zero(t.max_forward_n);
+        t.max_reverse_n = finite_or_zero(t.max_reverse_n);
+        t.left_applied_n = finite_or_none(t.left_applied_n);
+        t.right_applied_n = finite_or_none(t.right_applied_n);
+        let l = &mut self.link;
+        l.board_last_s = finite_or_none(l.board_last_s);
+        l.gcs_last_heartbeat_s = finite_or_none(l.gcs_last_heartbeat_s);
+        self
+    }
+}
+
+impl MapInfo {
+    /// The map with non-finite points, zones and sizes removed (see
+    /// [`StatusSnapshot::sanitized`]).
+    pub fn sanitized(mut self) -> Self {
+        let ok = |p: &[f64; 2]| p[0].is_finite() && p[1].is_finite();
+        self.home_lat_deg = finite_or_none(self.home_lat_deg);
+        self.home_lon_deg = finite_or_none(self.home_lon_deg);
+        self.hull_length_m = finite_or_zero(self.hull_length_m);
+        self.hull_beam_m = finite_or_zero(self.hull_beam_m);
+        self.lookahead_delta_m = finite_or_none(self.lookahead_delta_m);
+        for s in &mut self.shore {
+            s.points_m.retain(ok);
+        }
+        self.fence.retain(|z| match z {
+            FenceZoneDto::Polygon { vertices_m, .. } => vertices_m.iter().all(ok),
+            FenceZoneDto::Circle {
+                center_m, radius_m, ..
+            } => ok(center_m) && radius_m.is_finite(),
+        });
+        self
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn non_finite_groups_become_null() {
+        let s = StatusSnapshot {
+            time_s: f64::NAN,
+            reference: Some(ReferencePoint {
+                north_m: f64::INFINITY,
+                ..ReferencePoint::default()
+            }),
+            disturbance: Some(Disturbance::default()),
+            energy_j: Some(f64::NAN),
+            thrust: Thrust {
+                left_n: f64::NAN,
+                left_applied_n: Some(f64::NAN),
+                ..Thrust::default()
+            },
+            ..StatusSnapshot::default()
+        }
+        .sanitized();
+        assert_eq!(s.time_s, 0.0);
+        assert!(s.reference.is_none());
+        assert!(s.disturbance.is_some(), "finite groups stay");
+        assert!(s.energy_j.is_none());
+        assert_eq!(s.thrust.left_n, 0.0);
+        assert!(s.thrust.left_applied_n.is_none());
+        let json = serde_json::to_value(&s).unwrap();
+        assert!(json["reference"].is_null(), "{json}");
+        assert_eq!(json["time_s"], 0.0);
+    }
+}

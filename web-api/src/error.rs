@@ -31,7 +31,6 @@ pub struct ErrorBody {
     pub bound: Option<String>,
     /// The offending value as it was received or computed.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    #[schema(value_type = Object)]
     pub value: Option<serde_json::Value>,
     /// 0-based index of the offending sample or waypoint, when a list entry
     /// is to blame.

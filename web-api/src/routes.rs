@@ -84,7 +84,7 @@ fn require_json(headers: &HeaderMap) -> Result<(), ApiError> {
 }
 
 fn command_result(api: &dyn VehicleApi) -> CommandResult {
-    let s = api.status();
+    let s = api.status().sanitized();
     CommandResult {
         mode: s.mode,
         armed: s.armed,
@@ -95,14 +95,14 @@ fn command_result(api: &dyn VehicleApi) -> CommandResult {
 #[utoipa::path(get, path = "/api/status", tag = "vehicle",
     responses((status = 200, description = "Latest snapshot", body = StatusSnapshot)))]
 pub async fn get_status(State(s): State<AppState>) -> Json<StatusSnapshot> {
-    Json(s.api.status())
+    Json(s.api.status().sanitized())
 }
 
 /// Static map data for the dashboard: hull size, shore, fence, home.
 #[utoipa::path(get, path = "/api/map", tag = "vehicle",
     responses((status = 200, description = "Map data", body = MapInfo)))]
 pub async fn get_map(State(s): State<AppState>) -> Json<MapInfo> {
-    Json(s.api.map_info())
+    Json(s.api.map_info().sanitized())
 }
 
 /// The gains and limits in force.
@@ -148,8 +148,8 @@ pub async fn put_gains(
 /// validated as a whole; a bad value is a 422 naming the field, the bound
 /// and the value, and changes nothing.
 #[utoipa::path(patch, path = "/api/gains", tag = "gains",
-    request_body(content = inline(Object), description = "Members of the gain set to change (JSON merge patch)",
-        content_type = "application/json"),
+    request_body(content = ref("#/components/schemas/Gains"), content_type = "application/json",
+        description = "Members of the gain set to change (JSON merge patch, RFC 7396)"),
     security(("bearer" = [])),
     responses(
         (status = 200, description = "Gains now in force", body = ref("#/components/schemas/Gains")),
@@ -315,11 +315,12 @@ pub async fn arm(
     body: Result<Bytes, BytesRejection>,
 ) -> Result<Json<CommandResult>, ApiError> {
     let bytes = body_bytes(body, &s.config)?;
+    // No body, or JSON `null`, is a plain arm.
     let req = if bytes.iter().all(u8::is_ascii_whitespace) {
         ArmRequest::default()
     } else {
         require_json(&headers)?;
-        parse_json::<ArmRequest>(&bytes)?
+        parse_json::<Option<ArmRequest>>(&bytes)?.unwrap_or_default()
     };
     s.api
         .arm(req.force)

@@ -41,7 +41,7 @@ struct StreamState {
 
 impl StreamState {
     fn status_event(&mut self) -> SseEvent {
-        let snap = self.rx.borrow_and_update().clone();
+        let snap = self.rx.borrow_and_update().clone().sanitized();
         self.seq += 1;
         self.last_sent = Some(Instant::now());
         json_event("status", &snap).id(self.seq.to_string())

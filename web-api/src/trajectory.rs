@@ -274,17 +274,21 @@ pub fn invalid_trajectory(e: &GuidanceError, csv: Option<&str>) -> ApiError {
 // ---------------------------------------------------------------------------
 // OpenAPI description of `TrajectorySpec`. The autopilot types carry no
 // utoipa derives (the core has no web dependencies), so these mirror them
-// for the document only; the tests check both accept the same examples and
-// that every real spec serialises into this shape.
+// for the document only, with the ranges `TrajectorySpec::build_report`
+// checks; the tests check both accept the same examples and that every real
+// spec serialises into this shape. Members with a default may be left out
+// but not be `null`; `Option` members may be `null`.
 
 /// A point in local metres.
-#[derive(Deserialize, ToSchema)]
+#[derive(Default, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 #[allow(dead_code)]
 pub struct NePointDoc {
-    /// North, m, [-100000, 100000].
+    /// North, m.
+    #[schema(minimum = -100000.0, maximum = 100000.0)]
     north: f64,
-    /// East, m, [-100000, 100000].
+    /// East, m.
+    #[schema(minimum = -100000.0, maximum = 100000.0)]
     east: f64,
 }
 
@@ -293,9 +297,11 @@ pub struct NePointDoc {
 #[serde(deny_unknown_fields)]
 #[allow(dead_code)]
 pub struct LatLonDoc {
-    /// Latitude, deg, [-89, 89].
+    /// Latitude, deg.
+    #[schema(minimum = -89.0, maximum = 89.0)]
     lat: f64,
-    /// Longitude, deg, [-180, 180].
+    /// Longitude, deg.
+    #[schema(minimum = -180.0, maximum = 180.0)]
     lon: f64,
 }
 
@@ -316,11 +322,14 @@ pub enum PointDoc {
 #[allow(dead_code)]
 pub struct LocalWaypointDoc {
     /// North, m.
+    #[schema(minimum = -100000.0, maximum = 100000.0)]
     north: f64,
     /// East, m.
+    #[schema(minimum = -100000.0, maximum = 100000.0)]
     east: f64,
     /// Cruise speed from this point on, m/s.
     #[serde(default)]
+    #[schema(exclusive_minimum = 0.0, maximum = 100.0)]
     speed_m_s: Option<f64>,
 }
 
@@ -330,11 +339,14 @@ pub struct LocalWaypointDoc {
 #[allow(dead_code)]
 pub struct GeoWaypointDoc {
     /// Latitude, deg.
+    #[schema(minimum = -89.0, maximum = 89.0)]
     lat: f64,
     /// Longitude, deg.
+    #[schema(minimum = -180.0, maximum = 180.0)]
     lon: f64,
     /// Cruise speed from this point on, m/s.
     #[serde(default)]
+    #[schema(exclusive_minimum = 0.0, maximum = 100.0)]
     speed_m_s: Option<f64>,
 }
 
@@ -355,165 +367,152 @@ pub enum WaypointDoc {
 #[allow(dead_code)]
 pub struct SampleRowDoc {
     /// Time, s, strictly increasing; row 0 is reference time 0.
+    #[schema(minimum = -10000000.0, maximum = 10000000.0)]
     t: f64,
     /// North, m.
+    #[schema(minimum = -100000.0, maximum = 100000.0)]
     north: f64,
     /// East, m.
+    #[schema(minimum = -100000.0, maximum = 100000.0)]
     east: f64,
 }
 
-/// Direction on a circle.
-#[derive(Deserialize, ToSchema)]
+/// Direction on a circle seen from above, north up.
+#[derive(Default, Deserialize, ToSchema)]
 #[serde(rename_all = "lowercase")]
 #[allow(dead_code)]
 pub enum DirectionDoc {
-    /// Clockwise seen from above (default).
+    /// Clockwise (default).
+    #[default]
     Cw,
     /// Counter-clockwise.
     Ccw,
 }
 
-/// `kind = "bow"`: The paper's bow (eq. 48): north = c_n + A sin(2 pi t/T), east = c_e - A sin(4 pi t/T).
+/// A reference to track, tagged by `kind`. Every kind takes
+/// `allow_infeasible` (build it even beyond the vessel's speed and
+/// acceleration limits). Unknown members are refused.
 #[derive(Deserialize, ToSchema)]
-#[serde(deny_unknown_fields)]
-#[allow(dead_code)]
-pub struct BowDoc {
-    /// A, m, (0, 100000].
-    amplitude_m: f64,
-    /// T, s, (0, 1e6].
-    period_s: f64,
-    /// Centre (default the origin).
-    #[serde(default)]
-    center: Option<NePointDoc>,
-    /// Build beyond the vessel's limits.
-    #[serde(default)]
-    allow_infeasible: Option<bool>,
-}
-
-/// `kind = "circle"`: Constant speed around a centre; give exactly one of `period_s`, `speed_m_s`.
-#[derive(Deserialize, ToSchema)]
-#[serde(deny_unknown_fields)]
-#[allow(dead_code)]
-pub struct CircleDoc {
-    /// Radius, m, (0, 100000].
-    radius_m: f64,
-    /// Lap time, s.
-    #[serde(default)]
-    period_s: Option<f64>,
-    /// Speed, m/s.
-    #[serde(default)]
-    speed_m_s: Option<f64>,
-    /// Centre (default the origin).
-    #[serde(default)]
-    center: Option<NePointDoc>,
-    /// `cw` (default) or `ccw`.
-    #[serde(default)]
-    direction: Option<DirectionDoc>,
-    /// Bearing of the start point from the centre, deg, [-360, 360].
-    #[serde(default)]
-    start_angle_deg: Option<f64>,
-    /// Build beyond the vessel's limits.
-    #[serde(default)]
-    allow_infeasible: Option<bool>,
-}
-
-/// `kind = "lissajous"`: north = c_n + A_n sin(2 pi t/T_n + phi_n), east = c_e + A_e sin(2 pi t/T_e + phi_e).
-#[derive(Deserialize, ToSchema)]
-#[serde(deny_unknown_fields)]
-#[allow(dead_code)]
-pub struct LissajousDoc {
-    /// A_n, m.
-    amplitude_north_m: f64,
-    /// A_e, m.
-    amplitude_east_m: f64,
-    /// T_n, s.
-    period_north_s: f64,
-    /// T_e, s.
-    period_east_s: f64,
-    /// phi_n, rad.
-    #[serde(default)]
-    phase_north_rad: Option<f64>,
-    /// phi_e, rad.
-    #[serde(default)]
-    phase_east_rad: Option<f64>,
-    /// Centre (default the origin).
-    #[serde(default)]
-    center: Option<NePointDoc>,
-    /// Build beyond the vessel's limits.
-    #[serde(default)]
-    allow_infeasible: Option<bool>,
-}
-
-/// `kind = "line"`: From `from` to `to` at `speed_m_s`, starting and ending at rest.
-#[derive(Deserialize, ToSchema)]
-#[serde(deny_unknown_fields)]
-#[allow(dead_code)]
-pub struct LineDoc {
-    /// Start.
-    from: PointDoc,
-    /// End, at least 0.01 m from the start.
-    to: PointDoc,
-    /// Cruise speed, m/s.
-    speed_m_s: f64,
-    /// Ramp acceleration, m/s^2 (default the vessel limit).
-    #[serde(default)]
-    accel_m_s2: Option<f64>,
-    /// Build beyond the vessel's limits.
-    #[serde(default)]
-    allow_infeasible: Option<bool>,
-}
-
-/// `kind = "waypoints"`: A smooth path through 2 to 10000 points, corners rounded, within limits.
-#[derive(Deserialize, ToSchema)]
-#[serde(deny_unknown_fields)]
-#[allow(dead_code)]
-pub struct WaypointsDoc {
-    /// Cruise speed, m/s.
-    speed_m_s: f64,
-    /// The points.
-    points: Vec<WaypointDoc>,
-    /// Acceleration limit, m/s^2.
-    #[serde(default)]
-    accel_m_s2: Option<f64>,
-    /// How far a rounded corner may miss its point, m (default 1).
-    #[serde(default)]
-    corner_tolerance_m: Option<f64>,
-    /// Build beyond the vessel's limits.
-    #[serde(default)]
-    allow_infeasible: Option<bool>,
-}
-
-/// `kind = "samples"`: (t, north, east) rows, 1 to 100000, interpolated by a C2 cubic spline.
-#[derive(Deserialize, ToSchema)]
-#[serde(deny_unknown_fields)]
-#[allow(dead_code)]
-pub struct SamplesDoc {
-    /// The rows.
-    samples: Vec<SampleRowDoc>,
-    /// Build beyond the vessel's limits.
-    #[serde(default)]
-    allow_infeasible: Option<bool>,
-}
-
-/// A reference to track: one of six kinds, tagged by `kind`. Every kind
-/// takes `allow_infeasible` (build even beyond the vessel's speed and
-/// acceleration limits). Unknown fields are refused.
-#[derive(Deserialize, ToSchema)]
-#[serde(tag = "kind", rename_all = "snake_case")]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 #[allow(dead_code)]
 pub enum TrajectorySpecDoc {
     /// The paper's bow (eq. 48): north = c_n + A sin(2 pi t/T), east = c_e - A sin(4 pi t/T).
-    Bow(BowDoc),
-    /// Constant speed around a centre; give exactly one of `period_s`, `speed_m_s`.
-    Circle(CircleDoc),
+    Bow {
+        /// A, m.
+        #[schema(exclusive_minimum = 0.0, maximum = 100000.0)]
+        amplitude_m: f64,
+        /// T, s.
+        #[schema(exclusive_minimum = 0.0, maximum = 1000000.0)]
+        period_s: f64,
+        /// Centre (default the origin).
+        #[serde(default)]
+        center: NePointDoc,
+        /// Build beyond the vessel's limits.
+        #[serde(default)]
+        allow_infeasible: bool,
+    },
+    /// Constant speed around a centre; give exactly one of `period_s` and `speed_m_s`.
+    Circle {
+        /// Radius, m.
+        #[schema(exclusive_minimum = 0.0, maximum = 100000.0)]
+        radius_m: f64,
+        /// Lap time, s.
+        #[serde(default)]
+        #[schema(exclusive_minimum = 0.0, maximum = 1000000.0)]
+        period_s: Option<f64>,
+        /// Speed along the circle, m/s.
+        #[serde(default)]
+        #[schema(exclusive_minimum = 0.0, maximum = 100.0)]
+        speed_m_s: Option<f64>,
+        /// Centre (default the origin).
+        #[serde(default)]
+        center: NePointDoc,
+        /// `cw` (default) or `ccw`.
+        #[serde(default)]
+        direction: DirectionDoc,
+        /// Bearing of the start point from the centre, deg clockwise from north.
+        #[serde(default)]
+        #[schema(minimum = -360.0, maximum = 360.0)]
+        start_angle_deg: f64,
+        /// Build beyond the vessel's limits.
+        #[serde(default)]
+        allow_infeasible: bool,
+    },
     /// north = c_n + A_n sin(2 pi t/T_n + phi_n), east = c_e + A_e sin(2 pi t/T_e + phi_e).
-    Lissajous(LissajousDoc),
+    Lissajous {
+        /// A_n, m.
+        #[schema(minimum = -100000.0, maximum = 100000.0)]
+        amplitude_north_m: f64,
+        /// A_e, m.
+        #[schema(minimum = -100000.0, maximum = 100000.0)]
+        amplitude_east_m: f64,
+        /// T_n, s.
+        #[schema(exclusive_minimum = 0.0, maximum = 1000000.0)]
+        period_north_s: f64,
+        /// T_e, s.
+        #[schema(exclusive_minimum = 0.0, maximum = 1000000.0)]
+        period_east_s: f64,
+        /// phi_n, rad.
+        #[serde(default)]
+        #[schema(minimum = -100.0, maximum = 100.0)]
+        phase_north_rad: f64,
+        /// phi_e, rad.
+        #[serde(default)]
+        #[schema(minimum = -100.0, maximum = 100.0)]
+        phase_east_rad: f64,
+        /// Centre (default the origin).
+        #[serde(default)]
+        center: NePointDoc,
+        /// Build beyond the vessel's limits.
+        #[serde(default)]
+        allow_infeasible: bool,
+    },
     /// From `from` to `to` at `speed_m_s`, starting and ending at rest.
-    Line(LineDoc),
-    /// A smooth path through 2 to 10000 points, corners rounded, within limits.
-    Waypoints(WaypointsDoc),
-    /// (t, north, east) rows, 1 to 100000, interpolated by a C2 cubic spline.
-    Samples(SamplesDoc),
+    Line {
+        /// Start.
+        from: PointDoc,
+        /// End, at least 0.01 m from the start.
+        to: PointDoc,
+        /// Cruise speed, m/s.
+        #[schema(exclusive_minimum = 0.0, maximum = 100.0)]
+        speed_m_s: f64,
+        /// Ramp acceleration, m/s^2 (default the vessel limit).
+        #[serde(default)]
+        #[schema(exclusive_minimum = 0.0, maximum = 100.0)]
+        accel_m_s2: Option<f64>,
+        /// Build beyond the vessel's limits.
+        #[serde(default)]
+        allow_infeasible: bool,
+    },
+    /// A smooth path through the points, corners rounded, within the limits.
+    Waypoints {
+        /// Cruise speed, m/s.
+        #[schema(exclusive_minimum = 0.0, maximum = 100.0)]
+        speed_m_s: f64,
+        /// The points.
+        #[schema(min_items = 2, max_items = 10000)]
+        points: Vec<WaypointDoc>,
+        /// Acceleration limit, m/s^2 (default the vessel limit).
+        #[serde(default)]
+        #[schema(exclusive_minimum = 0.0, maximum = 100.0)]
+        accel_m_s2: Option<f64>,
+        /// How far a rounded corner may miss its point, m (default 1).
+        #[serde(default)]
+        #[schema(exclusive_minimum = 0.0, maximum = 1000.0)]
+        corner_tolerance_m: Option<f64>,
+        /// Build beyond the vessel's limits.
+        #[serde(default)]
+        allow_infeasible: bool,
+    },
+    /// (t, north, east) rows interpolated by a C2 cubic spline.
+    Samples {
+        /// The rows.
+        #[schema(min_items = 1, max_items = 100000)]
+        samples: Vec<SampleRowDoc>,
+        /// Build beyond the vessel's limits.
+        #[serde(default)]
+        allow_infeasible: bool,
+    },
 }
 
 #[cfg(test)]
