@@ -88,7 +88,6 @@ pub fn utc_stamp(t: SystemTime) -> String {
 }
 
 /// Microseconds since the Unix epoch, now.
-#[allow(dead_code)]
 pub fn unix_time_us() -> u64 {
     SystemTime::now()
         .duration_since(UNIX_EPOCH)
@@ -96,27 +95,18 @@ pub fn unix_time_us() -> u64 {
 }
 
 /// A .tlog writer shared by every link task; cheap to clone.
-#[allow(dead_code)] // Wired in once the ground-station server exposes a frame tap.
 #[derive(Debug, Clone)]
 pub struct Tlog {
     inner: Arc<Mutex<BufWriter<File>>>,
-    path: PathBuf,
 }
 
-#[allow(dead_code)]
 impl Tlog {
     /// Creates (truncates) the file.
     pub fn create(path: &Path) -> Result<Self, LogError> {
         let f = File::create(path).map_err(io(path))?;
         Ok(Self {
             inner: Arc::new(Mutex::new(BufWriter::new(f))),
-            path: path.to_path_buf(),
         })
-    }
-
-    /// Where it writes.
-    pub fn path(&self) -> &Path {
-        &self.path
     }
 
     /// Appends one raw MAVLink frame stamped with the current wall time.

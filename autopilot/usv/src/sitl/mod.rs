@@ -15,14 +15,14 @@ use autopilot::geo::GeoPoint;
 use autopilot::pipeline::PipelineConfig;
 use autopilot::vehicle::{Vehicle, VehicleHandle};
 use mavlink_bridge::board::{BoardAddress, BoardLink, BoardLinkConfig, HomePoint};
-use mavlink_bridge::gcs::{GcsConfig, GcsServer};
 use physics::{BodyState, ShoreMap, WorldConfig};
 use tokio::sync::watch;
 
 use crate::board_emulator::{self, EmulatorConfig, EmulatorTransport, TruthRow};
 use crate::clock::{Clock, WallClock};
 use crate::config::{BoardLinkKind, UsvConfig, parse_home};
-use crate::logging::{self, TruthCsv};
+use crate::gcs_tlog::GcsTlogServer;
+use crate::logging::{self, Tlog, TruthCsv};
 use crate::param_file;
 use crate::runtime::{self, LoopConfig, LoopIo, LoopReport, Summary};
 use crate::sim::CliError;
@@ -202,17 +202,18 @@ fn parse_http(s: &str) -> Result<Option<SocketAddr>, CliError> {
     })
 }
 
+/// File name of the session's ground-station log in the run folder.
+pub const TLOG_NAME: &str = "session.tlog";
+
+/// The ground-station server on the loop's clock, logging to `<run dir>/session.tlog`.
 async fn start_gcs(
     endpoints: &[String],
     vehicle: &VehicleHandle,
     clock: Arc<dyn Clock>,
-) -> Result<GcsServer, CliError> {
-    let c = clock.clone();
-    let config = GcsConfig {
-        clock: Some(Arc::new(move || c.now_s())),
-        ..GcsConfig::default()
-    };
-    GcsServer::spawn(endpoints, vehicle.clone(), config)
+    run_dir: &Path,
+) -> Result<GcsTlogServer, CliError> {
+    let tlog = Tlog::create(&run_dir.join(TLOG_NAME)).map_err(|e| CliError::Io(e.to_string()))?;
+    GcsTlogServer::spawn(endpoints, vehicle.clone(), clock, Some(tlog))
         .await
         .map_err(|e| CliError::Usage(format!("--gcs: {e}")))
 }
@@ -329,7 +330,7 @@ pub struct SitlSession {
     /// The autopilot side of the board link.
     pub board: BoardLink,
     /// The ground-station server.
-    pub gcs: GcsServer,
+    pub gcs: GcsTlogServer,
     /// Where the REST API listens, if on.
     pub http: Option<SocketAddr>,
     /// The board link address the autopilot opened.
@@ -415,7 +416,7 @@ pub async fn start_sitl(
             lon_deg: opts.home[1],
         },
     ));
-    let gcs = start_gcs(&opts.gcs, &vehicle, clock.clone()).await?;
+    let gcs = start_gcs(&opts.gcs, &vehicle, clock.clone(), &opts.run_dir).await?;
     let http = start_http(opts.http, &vehicle, clock.clone()).await?;
 
     let truth_path = opts.run_dir.join("truth.csv");
@@ -544,7 +545,7 @@ async fn sitl_main(args: &SitlArgs) -> Result<(), CliError> {
         session.board_addr
     );
     println!(
-        "usv sitl: logs in {} (truth.csv, usv.log, timing.json), parameters in {}",
+        "usv sitl: logs in {} (session.tlog, truth.csv, usv.log, timing.json), parameters in {}",
         run_dir.display(),
         param_path.display()
     );
@@ -589,7 +590,7 @@ async fn run_main(args: &RunArgs) -> Result<(), CliError> {
         },
     ));
     let eps = endpoints(&args.gcs, &cfg);
-    let gcs = start_gcs(&eps, &vehicle, clock.clone()).await?;
+    let gcs = start_gcs(&eps, &vehicle, clock.clone(), &run_dir).await?;
     let http_addr = start_http(http, &vehicle, clock.clone()).await?;
     let saver = spawn_param_saver(vehicle.clone(), param_path.clone(), params_now);
     for (ep, a) in eps.iter().zip(gcs.local_addrs()) {
