@@ -113,9 +113,15 @@ pub struct Summary {
     pub energy_j: f64,
     /// Contact events with the shore.
     pub collisions: u64,
-    /// Ticks with t >= settle_s where H_d rose by more than the tolerance
-    /// (1e-9 J + 1e-6 H_d: rounding of a sampled loop; meaningful in ideal scenarios).
+    /// Ticks with t >= settle_s where H_d (eq. 40) rose by more than
+    /// `hd_tolerance_j`. Meaningful in ideal scenarios (no thrust limits, exact
+    /// state): there eq. 41 says H_d never increases in continuous time.
     pub hd_increase_count: u64,
+    /// Rise of H_d per tick that counts as an increase: the potential energy
+    /// of a 1 mm look-ahead error, min(Kd1, Kd2) (1 mm)^2 (eq. 30). Below it,
+    /// rises are the sampled loop's hold error and the observer's residual,
+    /// which continuous-time theory does not see.
+    pub hd_tolerance_j: f64,
     /// Largest |v| seen, m/s (the sway zero dynamics must stay bounded).
     pub max_sway_m_s: f64,
     /// Any NaN in the logged state or commands.
@@ -152,9 +158,11 @@ impl Summary {
                     * dt
             })
             .sum();
+        let ida = &s.pipeline.params.ida_pbc;
+        let hd_tolerance_j = ida.kd1.min(ida.kd2) * 1e-6;
         let hd_increase_count = tail
             .windows(2)
-            .filter(|w| w[1].hd_j > w[0].hd_j + 1e-9 + 1e-6 * w[0].hd_j.abs())
+            .filter(|w| w[1].hd_j > w[0].hd_j + hd_tolerance_j)
             .count() as u64;
         let nan_seen = rows.iter().any(|r| {
             ![
@@ -192,6 +200,7 @@ impl Summary {
             energy_j,
             collisions: rows.last().map_or(0, |r| r.contacts),
             hd_increase_count,
+            hd_tolerance_j,
             max_sway_m_s: rows.iter().map(|r| r.v_m_s.abs()).fold(0.0, f64::max),
             nan_seen,
             wall_time_s,

@@ -137,6 +137,22 @@ impl Scenario {
                 overrides::apply(&mut tree, &expanded)?;
             }
         }
+        // A shorter --duration than the scenario's settling time keeps the
+        // metrics meaningful by moving the window to the last 70 % of the run.
+        let explicit_settle = sets.iter().any(|s| s.trim_start().starts_with("settle_s"));
+        if let (Some(d), Some(settle)) = (num(&tree, "duration_s"), num(&tree, "settle_s"))
+            && !explicit_settle
+            && d > 0.0
+            && settle >= d
+        {
+            eprintln!(
+                "usv: note: settle_s = {settle} is not below duration_s = {d}; using settle_s = {}",
+                0.3 * d
+            );
+            if let Some(t) = tree.as_table_mut() {
+                t.insert("settle_s".into(), toml::Value::Float(0.3 * d));
+            }
+        }
         let scenario: Scenario = tree
             .try_into()
             .map_err(|e| CliError::Config(format!("scenario `{name_or_path}`: {e}")))?;
@@ -177,6 +193,14 @@ impl Scenario {
             .validate()
             .map_err(|e| CliError::Config(format!("scenario `{}`: pipeline: {e}", self.name)))?;
         Ok(())
+    }
+}
+
+fn num(tree: &toml::Value, key: &str) -> Option<f64> {
+    match tree.get(key)? {
+        toml::Value::Float(x) => Some(*x),
+        toml::Value::Integer(i) => Some(*i as f64),
+        _ => None,
     }
 }
 

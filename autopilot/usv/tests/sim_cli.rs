@@ -1,0 +1,278 @@
+//! `usv sim` end to end: the paper's and the realistic floors of issue 2,
+//! the output files, and the errors a user sees. Lockstep simulated time:
+//! nothing here depends on how fast the machine is.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+use serde_json::Value;
+
+fn usv(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_usv"))
+        .args(args)
+        .output()
+        .expect("usv runs")
+}
+
+fn sim(args: &[&str]) -> Value {
+    let mut all = vec!["sim"];
+    all.extend_from_slice(args);
+    let out = usv(&all);
+    assert!(
+        out.status.success(),
+        "usv {all:?} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("summary is JSON")
+}
+
+fn f(v: &Value, key: &str) -> f64 {
+    v[key]
+        .as_f64()
+        .unwrap_or_else(|| panic!("summary has no number `{key}`: {v}"))
+}
+
+#[test]
+fn paper_scenario_meets_the_papers_floors() {
+    let s = sim(&["--scenario", "paper"]);
+    // NOTES.md: with ideal thrusters the corrected law drives the look-ahead
+    // error to 8e-5 m at 1 kHz; issue 2 asks <= 5 mm.
+    assert!(
+        f(&s, "rms_lookahead_error_m") <= 0.005,
+        "look-ahead error: {s}"
+    );
+    // The exact observer discretisation tracks eq. 49 (0.01 N, slow) to well below 1 mN.
+    assert!(f(&s, "rms_observer_error_n") <= 1e-3, "observer error: {s}");
+    // Eq. 41: H_d never rises once converged (tolerance: 1 mm of look-ahead error).
+    assert_eq!(
+        s["hd_increase_count"].as_u64(),
+        Some(0),
+        "H_d increased: {s}"
+    );
+    // The paper's design keeps the look-ahead point on p_d: the CG trails it by delta.
+    assert!(
+        (f(&s, "rms_cg_error_m") - 0.5).abs() < 0.01,
+        "CG should trail by delta = 0.5 m: {s}"
+    );
+    assert_eq!(s["nan_seen"], Value::Bool(false));
+    // Sway, the zero dynamics, stays bounded (peak during the initial transient).
+    assert!(f(&s, "max_sway_m_s") < 10.0, "sway unbounded: {s}");
+}
+
+#[test]
+fn bow_scenario_meets_the_realistic_floors_and_beats_the_baseline() {
+    let ida = sim(&["--scenario", "bow", "--seed", "1"]);
+    let base = sim(&[
+        "--scenario",
+        "bow",
+        "--seed",
+        "1",
+        "--controller",
+        "los-pid",
+    ]);
+    assert_eq!(ida["controller"], "ida-pbc");
+    assert_eq!(base["controller"], "los-pid");
+    for s in [&ida, &base] {
+        assert_eq!(s["nan_seen"], Value::Bool(false), "NaN: {s}");
+        // Sway is the uncontrolled zero dynamics: bounded by what the hull can do.
+        assert!(f(s, "max_sway_m_s") < 1.5, "sway unbounded: {s}");
+    }
+    let (cg, cg_base) = (f(&ida, "rms_cg_error_m"), f(&base, "rms_cg_error_m"));
+    assert!(cg <= 0.20, "IDA-PBC CG RMS {cg} m above 0.20 m: {ida}");
+    assert!(
+        cg <= 0.8 * cg_base,
+        "IDA-PBC CG RMS {cg} m not below 0.8 x baseline {cg_base} m"
+    );
+    assert!(
+        f(&ida, "rms_lookahead_error_m") <= 0.05,
+        "look-ahead RMS: {ida}"
+    );
+    assert!(
+        f(&ida, "max_thrust_n") <= 119.7 + 1e-9,
+        "thrust above the limit: {ida}"
+    );
+}
+
+#[test]
+fn same_seed_gives_the_same_run_and_another_seed_does_not() {
+    let a = sim(&["--scenario", "bow", "--duration", "20"]);
+    let b = sim(&["--scenario", "bow", "--duration", "20"]);
+    let c = sim(&["--scenario", "bow", "--duration", "20", "--seed", "7"]);
+    assert_eq!(f(&a, "rms_cg_error_m"), f(&b, "rms_cg_error_m"));
+    assert_eq!(f(&a, "energy_j"), f(&b, "energy_j"));
+    assert_ne!(f(&a, "energy_j"), f(&c, "energy_j"));
+    assert_eq!(c["seed"].as_u64(), Some(7));
+}
+
+#[test]
+fn beach_scenario_collides_without_tunnelling_or_nan() {
+    let s = sim(&["--scenario", "beach"]);
+    assert!(
+        s["collisions"].as_u64().unwrap() >= 1,
+        "no contact counted: {s}"
+    );
+    assert_eq!(s["nan_seen"], Value::Bool(false));
+}
+
+#[test]
+fn every_builtin_scenario_runs_with_bounded_sway() {
+    for name in ["circle", "harbor"] {
+        let s = sim(&["--scenario", name]);
+        assert_eq!(s["nan_seen"], Value::Bool(false), "{name}: NaN");
+        assert_eq!(
+            s["collisions"].as_u64(),
+            Some(0),
+            "{name}: hit the shore: {s}"
+        );
+        assert!(f(&s, "max_sway_m_s") < 1.5, "{name}: sway unbounded: {s}");
+    }
+}
+
+#[test]
+fn out_dir_holds_csv_summary_and_plots() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    let s = sim(&[
+        "--scenario",
+        "circle",
+        "--duration",
+        "10",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let csv = std::fs::read_to_string(out.join("run.csv")).unwrap();
+    let header = csv.lines().next().unwrap();
+    for col in [
+        "t_s",
+        "north_m",
+        "ref_north_m",
+        "cg_error_m",
+        "cmd_left_n",
+        "applied_left_n",
+        "tau_d_u_n",
+        "tau_hat_u_n",
+        "hd_j",
+    ] {
+        assert!(
+            header.split(',').any(|c| c == col),
+            "run.csv lacks column {col}"
+        );
+    }
+    assert_eq!(
+        csv.lines().count() as u64,
+        s["steps"].as_u64().unwrap() + 2,
+        "one row per tick plus header"
+    );
+    let summary: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["scenario"], "circle");
+    for plot in [
+        "trajectory.svg",
+        "errors.svg",
+        "disturbance.svg",
+        "thrust.svg",
+        "energy.svg",
+    ] {
+        let text = std::fs::read_to_string(out.join(plot)).unwrap();
+        assert!(
+            text.contains("<svg") && text.contains("<polyline"),
+            "{plot} is not a plot with lines"
+        );
+    }
+}
+
+#[test]
+fn sweep_overlays_runs_in_one_plot() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("kd");
+    let o = usv(&[
+        "sweep",
+        "--scenario",
+        "paper",
+        "--vary",
+        "kd=0.5,2.5",
+        "--duration",
+        "20",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let runs: Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(runs.as_array().unwrap().len(), 2);
+    assert!(Path::new(&out.join("sweep_errors.svg")).exists());
+    // NOTES.md: the paper's Kd claim is inverted: a larger Kd converges faster.
+    let e = |i: usize| {
+        runs[i]["summary"]["rms_lookahead_error_m"]
+            .as_f64()
+            .unwrap()
+    };
+    assert!(
+        e(1) < e(0),
+        "Kd 2.5 should track tighter than Kd 0.5: {runs}"
+    );
+}
+
+fn fails_with(args: &[&str], needle: &str) {
+    let out = usv(args);
+    assert_eq!(out.status.code(), Some(2), "usv {args:?} should exit 2");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains(needle),
+        "usv {args:?}: error `{err}` does not name `{needle}`"
+    );
+    assert!(!err.contains("panicked"), "usv {args:?} panicked: {err}");
+}
+
+#[test]
+fn unknown_scenario_is_named_with_exit_code_2() {
+    fails_with(&["sim", "--scenario", "atlantis"], "atlantis");
+}
+
+#[test]
+fn unknown_key_is_named_with_exit_code_2() {
+    fails_with(
+        &[
+            "sim",
+            "--scenario",
+            "bow",
+            "--set",
+            "pipeline.params.ida_pbc.kdd=1",
+        ],
+        "kdd",
+    );
+}
+
+#[test]
+fn out_of_range_value_is_named_with_exit_code_2() {
+    fails_with(
+        &[
+            "sim",
+            "--scenario",
+            "bow",
+            "--set",
+            "world.sensors.gnss.rate_hz=-5",
+        ],
+        "rate_hz",
+    );
+    fails_with(&["sim", "--scenario", "bow", "--duration=-1"], "duration_s");
+}
+
+#[test]
+fn gains_unstable_at_the_loop_rate_are_refused_with_the_reason() {
+    // NOTES.md: the paper's S22_r = -1700 is unstable at the real boat's 5 Hz.
+    fails_with(
+        &["sim", "--scenario", "paper", "--set", "loop_rate_hz=5"],
+        "IDA_S22_R",
+    );
+}
+
+#[test]
+fn broken_scenario_file_is_an_error_not_a_panic() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("broken.toml");
+    std::fs::write(&path, "name = \"x\"\nduration_s = [").unwrap();
+    fails_with(
+        &["sim", "--scenario", path.to_str().unwrap()],
+        "broken.toml",
+    );
+}
