@@ -12,6 +12,19 @@
 //!
 //! The bridge reaches the vehicle only through
 //! [`autopilot::vehicle::VehicleHandle`].
+//!
+//! Wiring (what the composition root does):
+//! ```no_run
+//! # async fn wire(vehicle: autopilot::vehicle::VehicleHandle, sim_now: std::sync::Arc<dyn Fn() -> f64 + Send + Sync>) -> Result<(), mavlink_bridge::BridgeError> {
+//! use mavlink_bridge::gcs::{GcsConfig, GcsServer};
+//! let endpoints: Vec<String> = mavlink_bridge::link::DEFAULT_ENDPOINTS.iter().map(|s| s.to_string()).collect();
+//! let config = GcsConfig { clock: Some(sim_now), ..GcsConfig::default() };
+//! let server = GcsServer::spawn(&endpoints, vehicle, config).await?;
+//! println!("ground stations on {:?}", server.local_addrs());
+//! // ... the control loop calls vehicle.lock().observe(t, &obs) and
+//! // vehicle.lock().reference_at(t) every tick; the server runs until dropped.
+//! # Ok(()) }
+//! ```
 
 pub mod board;
 pub mod codec;
