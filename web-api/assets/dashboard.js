@@ -164,7 +164,7 @@ function drawScene() {
   const la = $('lookahead');
   if (st && st.lookahead) {
     la.setAttribute('cx', st.lookahead.east_m); la.setAttribute('cy', -st.lookahead.north_m);
-    la.setAttribute('r', Math.max(0.22, 4 / view.s)); la.setAttribute('visibility', 'visible');
+    la.setAttribute('r', Math.max(0.06, 4.5 / view.s)); la.setAttribute('visibility', 'visible');
   } else la.setAttribute('visibility', 'hidden');
   const rp = $('refpt'), errl = $('err-line');
   if (st && st.reference) {
@@ -449,7 +449,7 @@ $('traj-go').addEventListener('click', async () => {
 });
 
 // ---------------------------------------------------------------- gains
-let gainsLoaded = null, gainDocs = {};
+let gainsLoaded = null, gainDocs = {}, gainEnums = {};
 
 function flatten(obj, prefix, out) {
   for (const k of Object.keys(obj)) {
@@ -488,6 +488,7 @@ async function loadGainDocs() {
       const path = prefix ? prefix + '.' + k : k;
       const rp = resolve(p);
       if (p.description || (rp && rp.description)) gainDocs[path] = p.description || rp.description;
+      if (rp && Array.isArray(rp.enum)) gainEnums[path] = rp.enum;
       if (rp && (rp.properties || rp.allOf)) walk(rp, path);
     }
   };
@@ -507,11 +508,20 @@ function renderGains(g) {
     lab.textContent = item.path;
     const doc = gainDocs[item.path.replace(/\[\d+\]$/, '')];
     if (doc) lab.title = doc;
-    const inp = document.createElement('input');
+    const choices = gainEnums[item.path];
+    let inp;
+    if (choices && typeof item.value === 'string') {
+      inp = document.createElement('select');
+      for (const c of choices) { const o = document.createElement('option'); o.value = o.textContent = c; inp.append(o); }
+      inp.value = item.value;
+    } else {
+      inp = document.createElement('input');
+      if (typeof item.value === 'boolean') { inp.type = 'checkbox'; inp.checked = item.value; }
+      else { inp.type = 'text'; inp.inputMode = 'decimal'; inp.value = item.value === null ? '' : String(item.value); }
+    }
     inp.dataset.path = item.path;
-    if (typeof item.value === 'boolean') { inp.type = 'checkbox'; inp.checked = item.value; }
-    else { inp.type = 'text'; inp.inputMode = 'decimal'; inp.value = item.value === null ? '' : String(item.value); }
-    inp.addEventListener('input', () => inp.classList.toggle('changed', readInput(inp) !== getPath(gainsLoaded, inp.dataset.path)));
+    const mark = () => inp.classList.toggle('changed', readInput(inp) !== getPath(gainsLoaded, inp.dataset.path));
+    inp.addEventListener('input', mark); inp.addEventListener('change', mark);
     lab.htmlFor = inp.id = 'gain-' + item.path.replace(/[^A-Za-z0-9]/g, '_');
     box.append(lab, inp);
   }
@@ -534,8 +544,8 @@ $('gains-form').addEventListener('submit', async (ev) => {
   ev.preventDefault();
   const patch = {};
   const msg = $('gains-msg');
-  document.querySelectorAll('#gains-fields input').forEach((i) => i.classList.remove('bad'));
-  for (const inp of document.querySelectorAll('#gains-fields input')) {
+  document.querySelectorAll('#gains-fields input, #gains-fields select').forEach((i) => i.classList.remove('bad'));
+  for (const inp of document.querySelectorAll('#gains-fields input, #gains-fields select')) {
     const v = readInput(inp), orig = getPath(gainsLoaded, inp.dataset.path);
     if (v === orig) continue;
     if (typeof v === 'number' && !Number.isFinite(v)) { inp.classList.add('bad'); msg.textContent = inp.dataset.path + ': not a number'; msg.className = 'msg err'; return; }
@@ -543,7 +553,7 @@ $('gains-form').addEventListener('submit', async (ev) => {
     if (arr) {
       // A merge patch replaces arrays whole: send the full edited array.
       const full = getPath(gainsLoaded, arr[1]).slice();
-      document.querySelectorAll('#gains-fields input').forEach((j) => {
+      document.querySelectorAll('#gains-fields input, #gains-fields select').forEach((j) => {
         const m = /^(.*)\[(\d+)\]$/.exec(j.dataset.path);
         if (m && m[1] === arr[1]) full[+m[2]] = readInput(j);
       });
@@ -556,7 +566,7 @@ $('gains-form').addEventListener('submit', async (ev) => {
   else {
     msg.textContent = describeError(r); msg.className = 'msg err';
     const f = r.json && r.json.field;
-    if (f) document.querySelectorAll('#gains-fields input').forEach((i) => {
+    if (f) document.querySelectorAll('#gains-fields input, #gains-fields select').forEach((i) => {
       if (i.dataset.path === f || i.dataset.path.startsWith(f + '[') || i.dataset.path.startsWith(f + '.') || f.endsWith('.' + i.dataset.path)) i.classList.add('bad');
     });
   }

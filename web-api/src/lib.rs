@@ -30,6 +30,7 @@ pub mod dto;
 pub mod error;
 pub mod fake;
 pub mod gains;
+pub mod handle;
 pub mod routes;
 pub mod runs;
 pub mod telemetry;
