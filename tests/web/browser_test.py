@@ -234,9 +234,15 @@ def run(args):
             node = cdp.call("DOM.querySelector", {"nodeId": doc["root"]["nodeId"], "selector": "#traj-file"})
             cdp.call("DOM.setFileInputFiles", {"nodeId": node["nodeId"], "files": [path]})
             cdp.evaluate("document.getElementById('traj-start').checked = true")
-            cdp.evaluate("document.getElementById('traj-upload').click()")
+            clicks = {"n": 0, "at": 0.0}
 
             def changed():
+                # The vehicle refuses to start a trajectory (409) until its
+                # estimator has a position: press Upload again every 5 s.
+                if time.monotonic() - clicks["at"] > 5.0:
+                    cdp.evaluate("document.getElementById('traj-upload').click()")
+                    clicks["n"] += 1
+                    clicks["at"] = time.monotonic()
                 now = http_json(f"{base}/api/trajectory")
                 act = now.get("active") or {}
                 old = before.get("active") or {}
@@ -245,9 +251,13 @@ def run(args):
                 return None
 
             now = wait_for("GET /api/trajectory to show the upload", changed, args.timeout)
-            msg = cdp.evaluate("document.getElementById('traj-msg').textContent")
-            if "accepted" not in (msg or ""):
-                raise Failure(f"page says {msg!r}")
+            msg = wait_for(
+                "the page to report the upload accepted",
+                lambda: (lambda m: m if "accepted" in (m or "") else None)(
+                    cdp.evaluate("document.getElementById('traj-msg').textContent")
+                ),
+                args.timeout,
+            )
             rev = str(now["active"]["revision"])
 
             def drawn():
@@ -258,7 +268,7 @@ def run(args):
                 return p if p and p["rev"] == rev and p["n"] > 10 else None
 
             d = wait_for("the page to draw the new reference path", drawn, args.timeout)
-            return f"active revision {rev}, page: {msg!r}, {d['n']} path points drawn"
+            return f"active revision {rev} after {clicks['n']} click(s), page: {msg!r}, {d['n']} path points drawn"
 
         check("upload through the page changes GET /api/trajectory", upload)
 

@@ -178,11 +178,9 @@ impl ApiConfig {
     pub fn for_address(addr: SocketAddr, data_dir: &Path) -> Result<Self, StartError> {
         let env = std::env::var(TOKEN_ENV).ok();
         let (token, token_source) = resolve_token(addr, data_dir, env.as_deref())?;
-        Ok(Self {
-            token,
-            token_source,
-            ..Self::with_token(ApiToken::generate())
-        })
+        let mut config = Self::with_token(token);
+        config.token_source = token_source;
+        Ok(config)
     }
 }
 

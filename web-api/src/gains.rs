@@ -147,8 +147,14 @@ fn set_unchecked(p: &mut Params, name: &str, value: f64) -> bool {
         .is_ok()
 }
 
+/// Name of the schema of a `PATCH /api/gains` body (every member optional).
+pub const GAINS_PATCH_SCHEMA: &str = "GainsPatch";
+
 /// The OpenAPI (JSON Schema) description of [`Gains`], nested as its JSON.
-pub fn gains_schema() -> Value {
+/// With `whole`, every member is required (GET answers and PUT bodies: a
+/// PUT that leaves a gain out is refused rather than silently reset to its
+/// default); without, none is (PATCH bodies).
+pub fn gains_schema(whole: bool) -> Value {
     let defaults = serde_json::to_value(Params::default()).unwrap_or(Value::Null);
     let mut root = Map::new();
     for s in specs() {
@@ -157,27 +163,76 @@ pub fn gains_schema() -> Value {
         let mut parts = s.field.split('.').peekable();
         while let Some(key) = parts.next() {
             if parts.peek().is_none() {
-                node.insert(key.to_owned(), leaf.clone());
+                node.insert(key.to_owned(), leaf);
                 break;
             }
             let entry = node.entry(key.to_owned()).or_insert_with(
                 || json!({"type": "object", "additionalProperties": false, "properties": {}}),
             );
-            node = entry
-                .get_mut("properties")
-                .and_then(Value::as_object_mut)
-                .expect("object schema has properties");
+            match entry.get_mut("properties").and_then(Value::as_object_mut) {
+                Some(props) => node = props,
+                None => break,
+            }
         }
     }
-    json!({
+    let mut schema = json!({
         "type": "object",
-        "description": "Every gain and limit of the autopilot (the parameters a ground station sees, \
-            by their JSON path; MAVLink name in each description). One validation for HTTP, \
-            MAVLink and start-up. PUT takes the whole set; members left out take their defaults.",
+        "description": if whole {
+            "Every gain and limit of the autopilot (the parameters a ground station sees, by \
+             their JSON path; MAVLink name in each description). One validation for HTTP, \
+             MAVLink and start-up. PUT takes the whole set: every member is required."
+        } else {
+            "Some members of the gain set (a JSON merge patch, RFC 7396): the rest keep their \
+             values. The merged set is validated as a whole."
+        },
         "additionalProperties": false,
         "properties": root,
-        "example": defaults,
-    })
+    });
+    if whole {
+        require_all(&mut schema);
+        schema["example"] = defaults;
+    }
+    schema
+}
+
+/// Marks every property of every object schema in `schema` as required.
+fn require_all(schema: &mut Value) {
+    if let Some(props) = schema.get_mut("properties").and_then(Value::as_object_mut) {
+        let keys: Vec<Value> = props.keys().cloned().map(Value::String).collect();
+        for child in props.values_mut() {
+            require_all(child);
+        }
+        schema["required"] = Value::Array(keys);
+    }
+}
+
+/// The first member (dotted path) of the gain set that `body` lacks, for a
+/// PUT of the whole set.
+pub fn first_missing_member(body: &Value) -> Option<String> {
+    fn walk(want: &Value, got: &Value, prefix: &str) -> Option<String> {
+        let want = want.as_object()?;
+        for (k, w) in want {
+            let path = if prefix.is_empty() {
+                k.clone()
+            } else {
+                format!("{prefix}.{k}")
+            };
+            match got.get(k) {
+                None => return Some(path),
+                Some(g) => {
+                    if let Some(m) = walk(w, g, &path) {
+                        return Some(m);
+                    }
+                }
+            }
+        }
+        None
+    }
+    let defaults = serde_json::to_value(Params::default()).ok()?;
+    if !body.is_object() {
+        return None;
+    }
+    walk(&defaults, body, "")
 }
 
 #[cfg(test)]
@@ -186,7 +241,7 @@ mod tests {
 
     #[test]
     fn schema_covers_every_parameter_with_its_bounds() {
-        let schema = gains_schema();
+        let schema = gains_schema(true);
         for s in specs() {
             let mut node = &schema;
             for key in s.field.split('.') {
@@ -220,14 +275,14 @@ mod tests {
         }
         walk(
             &serde_json::to_value(Params::default()).unwrap(),
-            &gains_schema(),
+            &gains_schema(true),
             "",
         );
     }
 
     #[test]
     fn enumerations_list_their_json_spellings() {
-        let schema = gains_schema();
+        let schema = gains_schema(true);
         assert_eq!(
             schema["properties"]["controller"]["enum"],
             json!(["ida-pbc", "los-pid"])
@@ -246,6 +301,37 @@ mod tests {
         assert_eq!(b.parameter.as_deref(), Some("OBS_ALPHA_U"));
         assert_eq!(b.bound.as_deref(), Some("[0, 1000]"));
         assert_eq!(b.value, Some(json!(5000.0)));
+    }
+
+    #[test]
+    fn whole_set_requires_every_member_and_patch_none() {
+        let whole = gains_schema(true);
+        assert!(
+            whole["required"]
+                .as_array()
+                .unwrap()
+                .contains(&json!("ida_pbc"))
+        );
+        assert!(
+            whole["properties"]["ida_pbc"]["required"]
+                .as_array()
+                .unwrap()
+                .contains(&json!("kd1"))
+        );
+        let patch = gains_schema(false);
+        assert!(patch.get("required").is_none());
+        assert!(patch["properties"]["ida_pbc"].get("required").is_none());
+    }
+
+    #[test]
+    fn missing_member_is_found_at_depth() {
+        let mut body = serde_json::to_value(Params::default()).unwrap();
+        assert_eq!(first_missing_member(&body), None);
+        body["observer"].as_object_mut().unwrap().remove("alpha_v");
+        assert_eq!(
+            first_missing_member(&body).as_deref(),
+            Some("observer.alpha_v")
+        );
     }
 
     #[test]

@@ -63,15 +63,17 @@ struct BearerScheme;
 impl Modify for BearerScheme {
     fn modify(&self, openapi: &mut utoipa::openapi::OpenApi) {
         let components = openapi.components.get_or_insert_with(Default::default);
-        match serde_json::from_value::<utoipa::openapi::RefOr<utoipa::openapi::schema::Schema>>(
-            gains::gains_schema(),
-        ) {
-            Ok(schema) => {
-                components
-                    .schemas
-                    .insert(gains::GAINS_SCHEMA.to_owned(), schema);
+        type Schema = utoipa::openapi::RefOr<utoipa::openapi::schema::Schema>;
+        for (name, whole) in [
+            (gains::GAINS_SCHEMA, true),
+            (gains::GAINS_PATCH_SCHEMA, false),
+        ] {
+            match serde_json::from_value::<Schema>(gains::gains_schema(whole)) {
+                Ok(schema) => {
+                    components.schemas.insert(name.to_owned(), schema);
+                }
+                Err(e) => tracing::error!("gains schema {name} does not convert: {e}"),
             }
-            Err(e) => tracing::error!("gains schema does not convert: {e}"),
         }
         components.add_security_scheme(
             "bearer",

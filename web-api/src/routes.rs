@@ -18,7 +18,7 @@ use crate::api::{GainsRejection, TrajectoryRejection, VehicleApi};
 use crate::config::ApiConfig;
 use crate::dto::{ArmRequest, CommandResult, MapInfo, ModeRequest, StatusSnapshot};
 use crate::error::{ApiError, ErrorBody, parse_json};
-use crate::gains::{Gains, invalid_gain, merge_patch};
+use crate::gains::{Gains, first_missing_member, invalid_gain, merge_patch};
 use crate::runs::{RunInfo, RunsDir};
 use crate::trajectory::{TrajectoryView, invalid_trajectory, parse_spec};
 use autopilot::guidance::TrajectorySpec;
@@ -123,7 +123,7 @@ fn set_gains(api: &dyn VehicleApi, gains: Gains) -> Result<Json<Gains>, ApiError
 /// Replaces the whole gain set. A bad value is a 422 naming the field, the
 /// bound and the value, and changes nothing.
 #[utoipa::path(put, path = "/api/gains", tag = "gains", request_body(content = ref("#/components/schemas/Gains"), content_type = "application/json",
-        description = "The whole gain set; members left out take their defaults"),
+        description = "The whole gain set: every member"),
     security(("bearer" = [])),
     responses(
         (status = 200, description = "Gains now in force", body = ref("#/components/schemas/Gains")),
@@ -140,7 +140,17 @@ pub async fn put_gains(
 ) -> Result<Json<Gains>, ApiError> {
     require_json(&headers)?;
     let bytes = body_bytes(body, &s.config)?;
-    let gains: Gains = parse_json(&bytes)?;
+    let value: serde_json::Value = parse_json(&bytes)?;
+    // A gain left out is refused, not silently reset to its default.
+    if let Some(field) = first_missing_member(&value) {
+        return Err(ApiError::invalid(
+            format!("missing field `{field}`: PUT takes the whole gain set (PATCH changes some)"),
+            Some(field),
+            Some("required".into()),
+            None,
+        ));
+    }
+    let gains: Gains = parse_json(value.to_string().as_bytes())?;
     set_gains(s.api.as_ref(), gains)
 }
 
@@ -148,7 +158,7 @@ pub async fn put_gains(
 /// validated as a whole; a bad value is a 422 naming the field, the bound
 /// and the value, and changes nothing.
 #[utoipa::path(patch, path = "/api/gains", tag = "gains",
-    request_body(content = ref("#/components/schemas/Gains"), content_type = "application/json",
+    request_body(content = ref("#/components/schemas/GainsPatch"), content_type = "application/json",
         description = "Members of the gain set to change (JSON merge patch, RFC 7396)"),
     security(("bearer" = [])),
     responses(

@@ -250,6 +250,18 @@ async fn gains_put_out_of_range_names_field_bound_value_and_changes_nothing() {
 }
 
 #[tokio::test]
+async fn gains_put_with_a_member_left_out_is_refused_naming_it() {
+    let f = fixture();
+    let before = f.fake.gains();
+    let mut g = get(&f.app, "/api/gains").await.json();
+    g["ida_pbc"].as_object_mut().unwrap().remove("delta_m");
+    g["observer"]["alpha_u"] = json!(3.0);
+    let r = json_req(&f.app, Method::PUT, "/api/gains", &g).await;
+    assert_422_names(&r, "ida_pbc.delta_m");
+    assert_eq!(f.fake.gains(), before);
+}
+
+#[tokio::test]
 async fn gains_patch_changes_only_the_given_member() {
     let f = fixture();
     let before = f.fake.gains();
