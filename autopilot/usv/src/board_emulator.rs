@@ -815,6 +815,41 @@ impl Emulator {
     }
 }
 
+/// A burst of bad input for the board link: random bytes, a CRC-broken
+/// frame, a truncated frame, a MAVLink 1 frame and an unknown message id,
+/// deterministic for a seed.
+pub fn garbage_burst(seed: u64) -> Vec<u8> {
+    let mut x = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+    let mut next = move || {
+        x ^= x << 13;
+        x ^= x >> 7;
+        x ^= x << 17;
+        (x & 0xFF) as u8
+    };
+    let mut out: Vec<u8> = (0..512).map(|_| next()).collect();
+    let header = MavHeader {
+        system_id: u32::from(SYSTEM_ID),
+        component_id: BOARD_COMPONENT_ID,
+        sequence: 0,
+    };
+    let hb = board::autopilot_heartbeat(false);
+    let good = encode_frame(header, &hb);
+    let mut broken = good.clone();
+    let n = broken.len();
+    broken[n - 1] ^= 0xA5;
+    out.extend(&broken);
+    out.extend(&good[..good.len() / 2]);
+    let mut v1 = mavlink::MAVLinkV1MessageRaw::new();
+    v1.serialize_message(header, &hb);
+    out.extend(v1.raw_bytes());
+    let mut unknown = good;
+    unknown[7] = 0xEE;
+    unknown[8] = 0xEE;
+    unknown[9] = 0x00;
+    out.extend(unknown);
+    out
+}
+
 /// HIGHRES_IMU for a plant IMU sample (z: gravity only, the hull stays level).
 pub fn imu_message(imu: &physics::ImuReading) -> MavMessage {
     MavMessage::HIGHRES_IMU(HIGHRES_IMU_DATA {

@@ -21,6 +21,7 @@
 //! board_link = "pty"         # or "udp"
 //! lockstep = true
 //! initial = [0.0, 0.0, 0.0]  # north m, east m, heading rad
+//! unplug_windows_s = [[20.0, 25.0]]  # board unplugged from 20 s to 25 s (simulated)
 //! [sitl.world]               # the simulated truth (physics::WorldConfig)
 //!
 //! [log]
@@ -120,6 +121,8 @@ pub struct SitlConfig {
     pub initial: [f64; 3],
     /// The simulated world; `None` = the embedded default (harbour map, calm water, RTK GNSS, dual antenna).
     pub world: Option<physics::WorldConfig>,
+    /// Simulated board unplugs: `[[unplug_s, replug_s], ...]` in simulated time.
+    pub unplug_windows_s: Vec<[f64; 2]>,
 }
 
 impl Default for SitlConfig {
@@ -130,6 +133,7 @@ impl Default for SitlConfig {
             lockstep: true,
             initial: [0.0; 3],
             world: None,
+            unplug_windows_s: Vec::new(),
         }
     }
 }
@@ -176,6 +180,16 @@ impl UsvConfig {
                 value: format!("{:?}", c.sitl.initial),
                 reason: "set three finite numbers [north_m, east_m, heading_rad]".into(),
             });
+        }
+        for w in &c.sitl.unplug_windows_s {
+            if !(w[0].is_finite() && w[1].is_finite() && 0.0 <= w[0] && w[0] < w[1]) {
+                return Err(ConfigError::Value {
+                    key: "sitl.unplug_windows_s",
+                    value: format!("{w:?}"),
+                    reason: "each window is [unplug_s, replug_s] with 0 <= unplug_s < replug_s"
+                        .into(),
+                });
+            }
         }
         if let Some(w) = &c.sitl.world {
             w.validate().map_err(|e| ConfigError::Value {

@@ -120,7 +120,8 @@ pub struct LoopReport {
     pub resyncs: u64,
     /// Ticks skipped because the loop fell more than one period behind (wall clock only).
     pub overruns: u64,
-    /// Wake-up lateness (jitter) against the schedule, wall clock only, s.
+    /// Wall clock only: tick interval minus the nominal period (sensor-triggered
+    /// ticks), or wake-up lateness against the schedule (timer ticks), s.
     pub jitter_s: Summary,
     /// Compute time of one tick (pipeline and vehicle), s.
     pub compute_s: Summary,
@@ -362,6 +363,9 @@ pub async fn run(
     let mut next_heartbeat_s = f64::NEG_INFINITY;
     let mut last_thrust = [0.0f64; 2];
     let mut last_sent_us: Option<u64> = None;
+    // Wall clock without lockstep (`usv run`, real-time SITL): sensor-triggered ticks.
+    let sensor_triggered = !simulated && !config.lockstep;
+    let mut last_tick_s: Option<f64> = None;
     let mut last_signals: Option<TickOutput> = None;
     let mut collisions_seen = io
         .collisions
@@ -377,9 +381,43 @@ pub async fn run(
     );
 
     'ticks: loop {
-        let t = k as f64 * dt;
-        // 1a. Wait for the tick time, feeding board events meanwhile.
-        {
+        // 1a. Wait for the tick, feeding board events meanwhile.
+        let (t, tick_dt) = if sensor_triggered {
+            // Real time: tick on the IMU sample that arrives once at least
+            // 3/4 of a period has passed (phase-locked to the board, so a
+            // sample waits microseconds, not up to a period, for its
+            // command); without samples, tick anyway after 5/4 of a period.
+            let now0 = clock.now_s();
+            let earliest = last_tick_s.map_or(now0, |l| l + 0.75 * dt);
+            let fallback = last_tick_s.map_or(now0 + dt, |l| l + 1.25 * dt);
+            let sleep = clock.sleep_until(fallback);
+            tokio::pin!(sleep);
+            loop {
+                tokio::select! {
+                    biased;
+                    _ = io.shutdown.changed() => break 'ticks,
+                    ev = io.events.recv() => match ev {
+                        Some(ev) => {
+                            let imu = matches!(ev, BoardEvent::Imu(..));
+                            st.on_event(ev, clock.now_s());
+                            if imu && clock.now_s() >= earliest {
+                                break;
+                            }
+                        }
+                        None => break 'ticks,
+                    },
+                    _ = &mut sleep => break,
+                }
+            }
+            let now = clock.now_s();
+            let interval = last_tick_s.map_or(dt, |l| now - l);
+            if last_tick_s.is_some() {
+                jitter.push(interval - dt);
+            }
+            last_tick_s = Some(now);
+            (now, interval.clamp(0.5 * dt, 2.0 * dt))
+        } else {
+            let t = k as f64 * dt;
             let sleep = clock.sleep_until(t);
             tokio::pin!(sleep);
             let t_us = (t * 1e6).round() as u64;
@@ -407,10 +445,11 @@ pub async fn run(
                     report.resyncs += 1;
                 }
             }
-        }
-        if !simulated {
-            jitter.push(clock.now_s() - t);
-        }
+            if !simulated {
+                jitter.push(clock.now_s() - t);
+            }
+            (t, dt)
+        };
         // 1b. Lockstep: everything the board sent up to t.
         if config.lockstep && st.connected {
             let target_us = (t * 1e6).round() as u64;
@@ -518,7 +557,9 @@ pub async fn run(
         } else {
             None
         };
-        let out = st.pipeline.tick(t, dt, StateSource::Estimator, reference);
+        let out = st
+            .pipeline
+            .tick(t, tick_dt, StateSource::Estimator, reference);
         let thrust = if out.neutral || reference.is_none() {
             [0.0, 0.0]
         } else {
@@ -557,7 +598,7 @@ pub async fn run(
         report.ticks += 1;
         k += 1;
         // Real time: if the loop fell a whole period behind, skip ticks instead of bursting.
-        if !simulated {
+        if !simulated && !sensor_triggered {
             let behind = (clock.now_s() / dt).floor() as u64;
             if behind > k {
                 report.overruns += behind - k;
@@ -565,7 +606,7 @@ pub async fn run(
             }
         }
     }
-    report.jitter_s = Summary::of(&jitter);
+    report.jitter_s = Summary::of(&jitter.iter().map(|x| x.abs()).collect::<Vec<_>>());
     report.compute_s = Summary::of(&compute);
     let wall = wall0.elapsed().as_secs_f64();
     report.sim_speed = if wall > 0.0 {

@@ -414,3 +414,72 @@ async fn parameters_persist_across_sessions() {
     assert_eq!(s.vehicle.with(|v| v.param_get("WP_SPEED")), Some(1.25));
     s.stop().await.expect("stopped");
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn loop_survives_board_unplug_mid_mission() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut opts = sitl_options(dir.path(), None);
+    opts.cfg.sitl.unplug_windows_s = vec![[6.0, 8.0]];
+    let s = start_sitl(opts, Some(guided_hook()))
+        .await
+        .expect("session");
+    let clock = s.emulator.clock();
+    let wait = |t: f64| tokio::time::timeout(Duration::from_secs(60), clock.sleep_until(t));
+    // Underway before the unplug.
+    wait(5.5).await.expect("sim time");
+    let before = s.vehicle.with(|v| {
+        (
+            v.telemetry().observation.board_alive,
+            v.telemetry().observation.thrust_n,
+        )
+    });
+    assert!(before.0, "board alive before the unplug");
+    assert!(
+        before.1[0].abs() + before.1[1].abs() > 1.0,
+        "thrusting towards the target: {:?}",
+        before.1
+    );
+    // Unplugged at 6 s: by 7 s the loop has declared the board lost and commands neutral.
+    wait(7.0).await.expect("sim time");
+    let during = s
+        .vehicle
+        .with(|v| (v.telemetry().observation, v.failsafes()));
+    assert!(!during.0.board_alive, "board lost while unplugged");
+    assert!(during.1.board, "board failsafe raised");
+    assert_eq!(
+        during.0.thrust_n,
+        [0.0, 0.0],
+        "motors neutral while the board is gone"
+    );
+    assert_eq!(
+        s.emulator.truth().command,
+        [0.0, 0.0],
+        "the board's own timeout also went neutral"
+    );
+    // Replugged at 8 s: the link reopens and sensors flow again into a fresh estimator.
+    let back = tokio::time::timeout(Duration::from_secs(60), async {
+        loop {
+            let now = clock.now_s();
+            let ok = s.vehicle.with(|v| {
+                v.telemetry().observation.board_alive
+                    && v.telemetry()
+                        .observation
+                        .nav
+                        .health
+                        .is_some_and(|h| h.is_ok())
+            });
+            if ok {
+                return now;
+            }
+            clock.sleep_until(now + 0.1).await;
+        }
+    })
+    .await
+    .expect("board and estimator back after the replug");
+    assert!(
+        (8.0..12.0).contains(&back),
+        "board alive and estimate healthy at {back:.2} s"
+    );
+    assert!(s.board.stats().connects.load(Ordering::Relaxed) >= 2);
+    s.stop().await.expect("stopped");
+}

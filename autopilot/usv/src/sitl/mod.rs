@@ -263,6 +263,44 @@ fn shutdown_on_signal() -> watch::Receiver<bool> {
     rx
 }
 
+/// SITL test hooks for outside harnesses: SIGUSR1 toggles the emulated board's
+/// USB plug (unplug, then replug on the next signal); SIGUSR2 writes a burst of
+/// garbage (random bytes, CRC-broken, truncated, MAVLink 1, unknown id) onto the board link.
+fn spawn_board_signals(emu: board_emulator::EmulatorHandle) {
+    #[cfg(unix)]
+    tokio::spawn(async move {
+        use tokio::signal::unix::{SignalKind, signal};
+        let (Ok(mut usr1), Ok(mut usr2)) = (
+            signal(SignalKind::user_defined1()),
+            signal(SignalKind::user_defined2()),
+        ) else {
+            tracing::warn!(
+                "cannot install SIGUSR1/SIGUSR2 handlers; board unplug and garbage hooks off"
+            );
+            return;
+        };
+        let mut bursts = 0u64;
+        loop {
+            tokio::select! {
+                _ = usr1.recv() => {
+                    if emu.stats().plugged.load(std::sync::atomic::Ordering::Relaxed) {
+                        tracing::warn!("SIGUSR1: unplugging the emulated board");
+                        emu.unplug();
+                    } else {
+                        tracing::warn!("SIGUSR1: replugging the emulated board");
+                        emu.replug();
+                    }
+                }
+                _ = usr2.recv() => {
+                    bursts += 1;
+                    tracing::warn!(burst = bursts, "SIGUSR2: garbage on the board link");
+                    emu.inject_garbage(board_emulator::garbage_burst(bursts));
+                }
+            }
+        }
+    });
+}
+
 /// Prints the timing figures and writes `timing.json` into the run folder.
 fn report_timing(run_dir: &Path, report: &LoopReport, board: &BoardLink) {
     let lat: Vec<f64> = board
@@ -390,14 +428,28 @@ pub async fn start_sitl(
         },
         home: home_geo,
         loop_rate_hz: lcfg.rate_hz,
-        speedup: opts.speedup,
+        // Without lockstep the board runs like hardware, in real time.
+        speedup: if cfg.sitl.lockstep {
+            opts.speedup
+        } else {
+            Some(1.0)
+        },
         lockstep: cfg.sitl.lockstep,
         lockstep_timeout_s: 1.0,
         transport,
         truth: Some(truth_tx),
     })
     .map_err(|e| CliError::Run(e.to_string()))?;
-    let clock: Arc<dyn Clock> = Arc::new(emu.clock());
+    // Lockstep: everyone on the plant's clock. Otherwise the autopilot runs
+    // on the wall clock exactly as `usv run` does (board time mapped, jitter measured).
+    let clock: Arc<dyn Clock> = if cfg.sitl.lockstep {
+        Arc::new(emu.clock())
+    } else {
+        if opts.speedup != Some(1.0) {
+            tracing::warn!("[sitl] lockstep = false runs in real time; --speedup ignored");
+        }
+        Arc::new(WallClock::new())
+    };
 
     let board_addr = match cfg.sitl.board_link {
         BoardLinkKind::Pty => BoardAddress::Serial {
@@ -433,6 +485,16 @@ pub async fn start_sitl(
         truth_csv.flush();
     });
     let saver = spawn_param_saver(vehicle.clone(), opts.param_path.clone(), params_now);
+    // Scripted unplugs, on simulated time.
+    for &[t0, t1] in &cfg.sitl.unplug_windows_s {
+        let (e, c) = (emu.clone(), emu.clock());
+        tokio::spawn(async move {
+            c.sleep_until(t0).await;
+            e.unplug();
+            c.sleep_until(t1).await;
+            e.replug();
+        });
+    }
     let (shutdown, shutdown_rx) = watch::channel(false);
     let rate_hz = lcfg.rate_hz;
     let main_loop = tokio::spawn(runtime::run(
@@ -550,6 +612,7 @@ async fn sitl_main(args: &SitlArgs) -> Result<(), CliError> {
         param_path.display()
     );
 
+    spawn_board_signals(session.emulator.clone());
     let mut stop = shutdown_on_signal();
     let _ = stop.wait_for(|&s| s).await;
     let board = session.board.clone();
