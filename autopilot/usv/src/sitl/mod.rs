@@ -94,6 +94,14 @@ pub fn default_world(seed: u64) -> Result<WorldConfig, CliError> {
     Ok(w)
 }
 
+/// The folder of the parameter file (also holds the REST API token).
+fn data_dir(param_path: &Path) -> &Path {
+    match param_path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => Path::new("."),
+    }
+}
+
 /// Where the parameter file lives: `[log] param_file`, `$USV_PARAM_FILE`,
 /// `$USV_RUN_DIR/params.parm`, else `params.parm` next to the timestamped run folders.
 pub fn param_file_path(cfg: &UsvConfig, run_dir: &Path, runs_base: &Path) -> PathBuf {
@@ -399,6 +407,7 @@ pub async fn start_sitl(
             .map_err(|e| CliError::Config(format!("--map {}: {e}", map.display())))?;
     }
     world.validate().map_err(cfg_err)?;
+    let shore = world.shore.clone();
     let home_geo = GeoPoint::new(opts.home[0], opts.home[1], 0.0);
     let (vehicle, params_now) = build_vehicle(home_geo, cfg, &opts.param_path)?;
     let pcfg = pipeline_config(cfg, &vehicle)?;
@@ -469,7 +478,14 @@ pub async fn start_sitl(
         },
     ));
     let gcs = start_gcs(&opts.gcs, &vehicle, clock.clone(), &opts.run_dir).await?;
-    let http = start_http(opts.http, &vehicle, clock.clone()).await?;
+    let http = start_http(
+        opts.http,
+        &vehicle,
+        &shore,
+        data_dir(&opts.param_path),
+        opts.run_dir.parent().map(Path::to_path_buf),
+    )
+    .await?;
 
     let truth_path = opts.run_dir.join("truth.csv");
     let mut truth_csv = TruthCsv::create(&truth_path).map_err(|e| CliError::Io(e.to_string()))?;
@@ -654,7 +670,14 @@ async fn run_main(args: &RunArgs) -> Result<(), CliError> {
     ));
     let eps = endpoints(&args.gcs, &cfg);
     let gcs = start_gcs(&eps, &vehicle, clock.clone(), &run_dir).await?;
-    let http_addr = start_http(http, &vehicle, clock.clone()).await?;
+    let http_addr = start_http(
+        http,
+        &vehicle,
+        &ShoreMap::default(),
+        data_dir(&param_path),
+        run_dir.parent().map(Path::to_path_buf),
+    )
+    .await?;
     let saver = spawn_param_saver(vehicle.clone(), param_path.clone(), params_now);
     for (ep, a) in eps.iter().zip(gcs.local_addrs()) {
         println!("usv run: ground station {ep} (local {a})");
@@ -700,16 +723,48 @@ async fn run_main(args: &RunArgs) -> Result<(), CliError> {
     Ok(())
 }
 
-/// Starts the REST API when asked (not wired yet: the address is reported as off).
+/// Starts the REST API and dashboard (web-api) on the same vehicle handle the
+/// ground stations use; `None` when `--http off`. The API token is taken from
+/// `USV_API_TOKEN`, else `<data_dir>/api-token` (generated on loopback).
 async fn start_http(
     addr: Option<SocketAddr>,
-    _vehicle: &VehicleHandle,
-    _clock: Arc<dyn Clock>,
+    vehicle: &VehicleHandle,
+    shore: &ShoreMap,
+    data_dir: &Path,
+    runs_dir: Option<PathBuf>,
 ) -> Result<Option<SocketAddr>, CliError> {
-    if let Some(a) = addr {
-        tracing::warn!(%a, "REST API not wired into this build yet; --http accepted and ignored");
-    }
-    Ok(None)
+    let Some(addr) = addr else { return Ok(None) };
+    let config = web_api::ApiConfig::for_address(addr, data_dir)
+        .map_err(|e| CliError::Usage(format!("--http {addr}: {e}")))?;
+    let listener = web_api::bind(addr, &config)
+        .await
+        .map_err(|e| CliError::Usage(format!("--http {addr}: {e}")))?;
+    let local = listener
+        .local_addr()
+        .map_err(|e| CliError::Io(format!("--http {addr}: {e}")))?;
+    let shore_dto = shore
+        .polygon
+        .iter()
+        .map(|p| web_api::dto::ShoreDto {
+            name: Some(p.name.clone()).filter(|n| !n.is_empty()),
+            points_m: p.points.clone(),
+            closed: true,
+        })
+        .chain(shore.polyline.iter().map(|p| web_api::dto::ShoreDto {
+            name: Some(p.name.clone()).filter(|n| !n.is_empty()),
+            points_m: p.points.clone(),
+            closed: false,
+        }))
+        .collect();
+    let api = web_api::handle::HandleApi::new(vehicle.clone(), runs_dir, shore_dto);
+    api.spawn_publisher();
+    let api: Arc<dyn web_api::VehicleApi> = api;
+    tokio::spawn(async move {
+        if let Err(e) = web_api::serve_on(listener, api, config, std::future::pending()).await {
+            tracing::error!(error = %e, "REST API stopped");
+        }
+    });
+    Ok(Some(local))
 }
 
 #[cfg(test)]
