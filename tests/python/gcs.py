@@ -129,6 +129,7 @@ class Gcs:
         self.wall_base_s = wall_base_s
         self.wall_factor = wall_factor
         self.statustexts = []
+        self._chunks = {}
         self.last = {}
 
     # -- low level ---------------------------------------------------------
@@ -172,15 +173,34 @@ class Gcs:
             t = msg.get_type()
             self.last[t] = msg
             if t == "STATUSTEXT":
-                self.statustexts.append(msg.text)
+                # MAVLink 2 splits texts over 50 characters into chunks sharing an id.
+                msg.full_text = None
+                if msg.id == 0:
+                    msg.full_text = msg.text
+                else:
+                    acc = self._chunks.get(msg.id, "") + msg.text
+                    if len(msg.text) < 50:
+                        msg.full_text = acc
+                        self._chunks.pop(msg.id, None)
+                    else:
+                        self._chunks[msg.id] = acc
+                if msg.full_text is not None:
+                    self.statustexts.append(msg.full_text)
         return msg
 
     def wait(self, what, timeout_s, pred):
         """The first message for which pred(msg) is truthy, within timeout_s
         vehicle seconds (plus the wall backstop); returns pred's value."""
         t0 = self.vehicle_s()
-        wall_end = time.monotonic() + self.wall_base_s + self.wall_factor * timeout_s / max(self.sitl.speedup, 1e-3)
+        wall_start = time.monotonic()
+        wall_end = wall_start + self.wall_base_s + self.wall_factor * timeout_s / max(self.sitl.speedup, 1e-3)
         while True:
+            if t0 is None:
+                # No timestamped message yet: count from the first one, and
+                # meanwhile estimate vehicle time at a third of --speedup.
+                t0 = self.vehicle_s()
+                if t0 is None and (time.monotonic() - wall_start) * self.sitl.speedup / 3.0 > timeout_s:
+                    raise Timeout(f"timeout waiting for {what}: about {timeout_s} s of vehicle time (none timestamped)")
             msg = self.recv()
             if msg is not None:
                 v = pred(msg)

@@ -40,7 +40,11 @@ def test_parameters_list_completely_set_and_refuse_like_ardupilot(qgc):
 
     echoed = gcs.set_param("WP_SPEED", 1.0e6)
     assert abs(echoed - new) < 1e-6, f"a refused PARAM_SET is answered with the old value ({new}), got {echoed}"
-    text = gcs.wait("STATUSTEXT naming WP_SPEED", 3.0, lambda m: m.get_type() == "STATUSTEXT" and "WP_SPEED" in m.text and m.text)
+    text = gcs.wait(
+        "STATUSTEXT naming WP_SPEED",
+        3.0,
+        lambda m: m.get_type() == "STATUSTEXT" and m.full_text and "WP_SPEED" in m.full_text and m.full_text,
+    )
     print(f"refusal: {text}")
     assert abs(gcs.get_param("WP_SPEED") - new) < 1e-6, "the refused value was not stored"
 

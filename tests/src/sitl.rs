@@ -132,6 +132,9 @@ pub struct Received {
     pub msg: MavMessage,
     /// Vehicle time when it arrived (latest `time_boot_ms` seen), s.
     pub sim_s: Option<f64>,
+    /// For the last chunk of a STATUSTEXT: the whole text (chunks with one
+    /// `id` joined, as MAVLink 2 splits texts longer than 50 characters).
+    pub text: Option<String>,
 }
 
 /// What the harness has seen so far (updated by the receive task).
@@ -157,6 +160,9 @@ pub struct Seen {
     pub mavlink1_messages: u64,
     /// Messages per id.
     pub per_id: BTreeMap<u32, u64>,
+    /// CRC-valid frames whose payload the typed dialect refused: (message
+    /// id, payload as received, MAVLink 2 trailing zeros trimmed).
+    pub unparsed: Vec<(u32, Vec<u8>)>,
 }
 
 /// The answer to a command.
@@ -580,9 +586,23 @@ impl Sitl {
         timeout_s: f64,
         mut f: impl FnMut(&Received) -> Option<T>,
     ) -> Result<T> {
-        let start_sim = self.sim_time_s();
-        let wall_deadline = Instant::now() + self.wall_budget(timeout_s);
+        let mut start_sim = self.sim_time_s();
+        let wall_start = Instant::now();
+        let wall_deadline = wall_start + self.wall_budget(timeout_s);
         loop {
+            if start_sim.is_none() {
+                // No timestamped message yet (e.g. before the estimator has a
+                // position): count from the first one, and meanwhile estimate
+                // vehicle time from the wall clock at a third of --speedup.
+                start_sim = self.sim_time_s();
+                if start_sim.is_none()
+                    && wall_start.elapsed().as_secs_f64() * self.opts.speedup / 3.0 > timeout_s
+                {
+                    bail!(
+                        "timeout waiting for {what}: about {timeout_s} s of vehicle time passed (no timestamped message yet)"
+                    );
+                }
+            }
             if let Some(r) = self.next_received(wall_deadline).await? {
                 if let Some(t) = f(&r) {
                     return Ok(t);
@@ -667,10 +687,11 @@ impl Sitl {
             &format!("STATUSTEXT containing {substr:?}"),
             timeout_s,
             |r| match &r.msg {
-                MavMessage::STATUSTEXT(s) => {
-                    let t = statustext_string(s);
-                    t.to_lowercase().contains(&needle).then_some(t)
-                }
+                MavMessage::STATUSTEXT(_) => r
+                    .text
+                    .as_ref()
+                    .filter(|t| t.to_lowercase().contains(&needle))
+                    .cloned(),
                 _ => None,
             },
         )
@@ -750,7 +771,7 @@ impl Sitl {
                 .wait_message(&format!("COMMAND_ACK for {command:?}"), 3.0, |r| {
                     match &r.msg {
                         MavMessage::COMMAND_ACK(a) if a.command == command => Some(Ok(a.result)),
-                        MavMessage::STATUSTEXT(s) => Some(Err(statustext_string(s))),
+                        MavMessage::STATUSTEXT(_) => r.text.clone().map(Err),
                         _ => None,
                     }
                 })
@@ -767,7 +788,7 @@ impl Sitl {
                                     MavMessage::COMMAND_ACK(a) if a.command == command => {
                                         Some(Ok(a.result))
                                     }
-                                    MavMessage::STATUSTEXT(s) => Some(Err(statustext_string(s))),
+                                    MavMessage::STATUSTEXT(_) => r.text.clone().map(Err),
                                     _ => None,
                                 }
                             })
@@ -779,8 +800,8 @@ impl Sitl {
                         {
                             let _ = self
                                 .wait_message::<()>("STATUSTEXT after a refusal", 2.0, |r| {
-                                    if let MavMessage::STATUSTEXT(s) = &r.msg {
-                                        texts.push(statustext_string(s));
+                                    if let Some(t) = &r.text {
+                                        texts.push(t.clone());
                                     }
                                     None
                                 })
@@ -827,8 +848,10 @@ impl Sitl {
             .wait_message(&format!("COMMAND_ACK for {command:?}"), 5.0, |r| {
                 match &r.msg {
                     MavMessage::COMMAND_ACK(a) if a.command == command => Some(a.result),
-                    MavMessage::STATUSTEXT(s) => {
-                        texts.push(statustext_string(s));
+                    MavMessage::STATUSTEXT(_) => {
+                        if let Some(t) = &r.text {
+                            texts.push(t.clone());
+                        }
                         None
                     }
                     _ => None,
@@ -1309,6 +1332,7 @@ async fn receive_task(
     tx: mpsc::UnboundedSender<Received>,
 ) {
     let mut buf = vec![0u8; 65536];
+    let mut chunks: std::collections::HashMap<u16, String> = std::collections::HashMap::new();
     loop {
         let Ok((n, from)) = sock.recv_from(&mut buf).await else {
             tokio::time::sleep(Duration::from_millis(5)).await;
@@ -1331,6 +1355,13 @@ async fn receive_task(
             let Ok(msg) =
                 <MavMessage as mavlink::Message>::parse(version, raw.message_id(), raw.payload())
             else {
+                // A valid frame the typed dialect cannot hold (e.g. COMMAND_ACK
+                // echoing an unknown command number): kept raw for the tests.
+                let mut seen = shared.seen();
+                if seen.unparsed.len() < 10_000 {
+                    seen.unparsed
+                        .push((raw.message_id(), raw.payload().to_vec()));
+                }
                 continue;
             };
             if let Some(ms) = time_boot_ms(&msg)
@@ -1352,6 +1383,20 @@ async fn receive_task(
                 }
             }
             let sim_s = shared.sim_s();
+            let text = match &msg {
+                MavMessage::STATUSTEXT(st) if header.system_id == u32::from(VEHICLE_SYSTEM_ID) => {
+                    let chunk = statustext_string(st);
+                    if st.id == 0 {
+                        Some(chunk)
+                    } else {
+                        let acc = chunks.entry(st.id).or_default();
+                        acc.push_str(&chunk);
+                        // The last chunk is the one shorter than 50 bytes.
+                        (chunk.len() < 50).then(|| chunks.remove(&st.id).unwrap_or_default())
+                    }
+                }
+                _ => None,
+            };
             {
                 let mut seen = shared.seen();
                 seen.messages += 1;
@@ -1374,8 +1419,9 @@ async fn receive_task(
                         MavMessage::SYS_STATUS(s) => seen.sys_status = Some(s.clone()),
                         MavMessage::HOME_POSITION(h) => seen.home = Some(h.clone()),
                         MavMessage::STATUSTEXT(s) => {
-                            seen.statustexts
-                                .push((sim_s, s.severity, statustext_string(s)))
+                            if let Some(t) = &text {
+                                seen.statustexts.push((sim_s, s.severity, t.clone()));
+                            }
                         }
                         MavMessage::MISSION_ITEM_REACHED(m) => seen.reached.push((sim_s, m.seq)),
                         _ => {}
@@ -1388,6 +1434,7 @@ async fn receive_task(
                     version,
                     msg,
                     sim_s,
+                    text,
                 })
                 .is_err()
             {

@@ -113,22 +113,25 @@ async fn garbage_on_the_gcs_link_does_not_stop_heartbeats_commands_or_the_missio
     ))
     .await
     .expect("send");
-    let result = sitl
-        .wait_message("COMMAND_ACK for command 0xFEED", 5.0, |r| match &r.msg {
-            MavMessage::COMMAND_ACK(a) => Some(a.result),
-            _ => None,
-        })
-        .await;
-    match result {
-        Ok(res) => assert_eq!(
-            res,
-            MavResult::MAV_RESULT_UNSUPPORTED,
-            "an unknown command is answered UNSUPPORTED"
-        ),
-        Err(e) => {
-            panic!("every command is answered with COMMAND_ACK, even an unknown number: {e:#}")
-        }
-    }
+    // The typed dialect cannot hold an ACK for an unknown command number, so
+    // the harness keeps such frames raw: COMMAND_ACK payload = command u16,
+    // result u8, ... (MAVLink 2 trims trailing zeros).
+    sitl.wait_sim(2.0).await.expect("2 s for the answer");
+    let unsupported = sitl.seen().unparsed.iter().any(|(id, p)| {
+        *id == COMMAND_ACK_DATA::ID
+            && p.len() >= 3
+            && u16::from_le_bytes([p[0], p[1]]) == 0xFEED
+            && p[2] == MavResult::MAV_RESULT_UNSUPPORTED as u8
+    });
+    assert!(
+        unsupported,
+        "an unknown command number is answered with COMMAND_ACK UNSUPPORTED (raw frames seen: {:?})",
+        sitl.seen()
+            .unparsed
+            .iter()
+            .map(|(id, p)| (*id, p.len()))
+            .collect::<Vec<_>>()
+    );
 
     // Still answering.
     sitl.wait_sim(5.0).await.expect("time goes on");

@@ -46,14 +46,20 @@ async fn tcp_client_and_udp_ground_station_are_served_at_once() {
     let hb = tokio::time::timeout(Duration::from_secs(30), async {
         loop {
             match tcp.recv().await {
-                Ok((h, MavMessage::HEARTBEAT(hb))) if h.system_id == 1 && h.component_id == 1 => return hb,
+                Ok((h, MavMessage::HEARTBEAT(hb))) if h.system_id == 1 && h.component_id == 1 => {
+                    return hb;
+                }
                 _ => continue,
             }
         }
     })
     .await
     .expect("a HEARTBEAT arrives on the TCP link within 30 s wall");
-    assert_eq!(hb.mavtype, MavType::MAV_TYPE_SURFACE_BOAT, "the TCP client sees a surface boat");
+    assert_eq!(
+        hb.mavtype,
+        MavType::MAV_TYPE_SURFACE_BOAT,
+        "the TCP client sees a surface boat"
+    );
 
     // A parameter read on TCP is answered on TCP.
     let mut id = [0u8; 16];
@@ -82,9 +88,18 @@ async fn tcp_client_and_udp_ground_station_are_served_at_once() {
     .expect("PARAM_VALUE WP_SPEED answered on the TCP link");
 
     // And the UDP ground station is still served, with the same value.
-    let udp_v = sitl.get_param("WP_SPEED").await.expect("UDP ground station still answered");
-    assert_eq!(v, udp_v, "both ground stations see the same parameter table");
+    let udp_v = sitl
+        .get_param("WP_SPEED")
+        .await
+        .expect("UDP ground station still answered");
+    assert_eq!(
+        v, udp_v,
+        "both ground stations see the same parameter table"
+    );
     let before = sitl.seen().heartbeats;
     sitl.wait_sim(3.0).await.expect("time passes");
-    assert!(sitl.seen().heartbeats > before, "the UDP link keeps receiving heartbeats with a TCP client connected");
+    assert!(
+        sitl.seen().heartbeats > before,
+        "the UDP link keeps receiving heartbeats with a TCP client connected"
+    );
 }

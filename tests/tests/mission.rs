@@ -228,7 +228,9 @@ async fn four_waypoint_mission_reaches_every_item_in_order_and_ends_at_the_last(
     // Cross-track error along the flown legs, from the plant's truth (the
     // process is stopped first so the CSV is flushed).
     sitl.terminate(std::time::Duration::from_secs(10)).await;
-    if let Some(csv) = find_file(&sitl.run_dir(), "truth.csv").or_else(|| find_file(&sitl.run_dir(), ".csv")) {
+    if let Some(csv) =
+        find_file(&sitl.run_dir(), "truth.csv").or_else(|| find_file(&sitl.run_dir(), ".csv"))
+    {
         let truth = read_truth_csv(&csv).expect("truth CSV parses");
         let mut pts = vec![home.ne_to(start)];
         pts.extend(wps.iter().map(|w| home.ne_to(*w)));
