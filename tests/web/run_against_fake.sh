@@ -6,6 +6,8 @@
 #   tests/web/run_against_fake.sh [PYTHON]
 #
 # PYTHON defaults to .venv/bin/python; it needs tests/web/requirements.txt.
+# USV_FAKE_ARGS=--vehicle serves the real autopilot Vehicle through the
+# HandleApi adapter (perfect-tracker plant) instead of the fake.
 # Results (screenshot, JUnit report) go to runs/web-fake/.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -15,7 +17,7 @@ mkdir -p "$out"
 cargo build -q -p web-api --example fake_server
 token=fake-$(date +%s)-$$
 log=$(mktemp)
-USV_API_TOKEN=$token target/debug/examples/fake_server --addr 127.0.0.1:0 >"$log" 2>&1 &
+USV_API_TOKEN=$token target/debug/examples/fake_server --addr 127.0.0.1:0 ${USV_FAKE_ARGS:-} >"$log" 2>&1 &
 pid=$!
 trap 'kill "$pid" 2>/dev/null || true; rm -f "$log"' EXIT
 for _ in $(seq 100); do
