@@ -135,13 +135,27 @@ pub fn openapi() -> utoipa::openapi::OpenApi {
 }
 
 /// The whole application: API, OpenAPI document, Swagger UI, dashboard.
+/// Its SSE streams end only when the vehicle drops its telemetry sender;
+/// [`serve_on`] also ends them at shutdown.
 pub fn router(api: Arc<dyn VehicleApi>, config: ApiConfig) -> axum::Router {
+    let (tx, rx) = tokio::sync::watch::channel(false);
+    // The sender lives as long as the router: dropping it would read as "stop".
+    let keep = Arc::new(tx);
+    router_with_stop(api, config, rx).layer(axum::Extension(keep))
+}
+
+fn router_with_stop(
+    api: Arc<dyn VehicleApi>,
+    config: ApiConfig,
+    stop: tokio::sync::watch::Receiver<bool>,
+) -> axum::Router {
     let (routes, doc) = api_router();
     let token = Arc::new(config.token.clone());
     let limit = config.max_body_bytes;
     let state = routes::AppState {
         api,
         config: Arc::new(config),
+        stop,
     };
     routes
         .merge(dashboard::routes())
@@ -179,8 +193,14 @@ pub async fn serve_on(
         source,
     })?;
     tracing::info!("HTTP API and dashboard on http://{addr}/ (OpenAPI at /api/openapi.json)");
-    axum::serve(listener, router(api, config))
-        .with_graceful_shutdown(shutdown)
+    let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+    let app = router_with_stop(api, config, stop_rx);
+    axum::serve(listener, app)
+        .with_graceful_shutdown(async move {
+            shutdown.await;
+            // End the event streams, or graceful shutdown would wait on them.
+            stop_tx.send_replace(true);
+        })
         .await
         .map_err(|source| StartError::Serve { addr, source })
 }

@@ -30,6 +30,8 @@ pub struct AppState {
     pub api: Arc<dyn VehicleApi>,
     /// Limits and token.
     pub config: Arc<ApiConfig>,
+    /// Becomes true when the server shuts down (ends the SSE streams).
+    pub stop: tokio::sync::watch::Receiver<bool>,
 }
 
 /// A finite f64 as a JSON number, a non-finite one as its name (`NaN`,
@@ -387,6 +389,7 @@ pub async fn telemetry(State(s): State<AppState>) -> impl IntoResponse {
     Sse::new(crate::telemetry::stream(
         s.api.clone(),
         s.config.telemetry_hz,
+        s.stop.clone(),
     ))
     .keep_alive(KeepAlive::default())
 }

@@ -8,7 +8,8 @@
 //!   last few kept so a new page shows recent refusals.
 //!
 //! The `id` of a `status` event is its sequence number in this stream.
-//! The stream ends when the vehicle drops its publisher.
+//! The stream ends when the vehicle drops its publisher or the server
+//! shuts down (so a graceful shutdown never waits on an open dashboard).
 
 use std::collections::VecDeque;
 use std::convert::Infallible;
@@ -37,6 +38,8 @@ struct StreamState {
     queue: VecDeque<SseEvent>,
     seq: u64,
     first: bool,
+    /// Becomes true when the server shuts down.
+    stop: watch::Receiver<bool>,
 }
 
 impl StreamState {
@@ -56,6 +59,16 @@ impl StreamState {
     }
 }
 
+/// What woke a waiting stream.
+enum Wake {
+    /// Shutdown, or the publisher is gone.
+    Stop,
+    /// A new snapshot.
+    Status,
+    /// Time to look for vehicle events.
+    Poll,
+}
+
 fn json_event<T: serde::Serialize>(name: &str, value: &T) -> SseEvent {
     match serde_json::to_string(value) {
         Ok(data) => SseEvent::default().event(name).data(data),
@@ -68,6 +81,7 @@ fn json_event<T: serde::Serialize>(name: &str, value: &T) -> SseEvent {
 pub fn stream(
     api: Arc<dyn VehicleApi>,
     rate_hz: f64,
+    stop: watch::Receiver<bool>,
 ) -> impl Stream<Item = Result<SseEvent, Infallible>> + Send {
     let rate = if rate_hz.is_finite() {
         rate_hz.clamp(0.1, crate::config::MAX_TELEMETRY_HZ)
@@ -86,12 +100,16 @@ pub fn stream(
         queue: VecDeque::new(),
         seq: 0,
         first: true,
+        stop,
         api,
     };
     futures::stream::unfold(state, |mut st| async move {
         loop {
             if let Some(ev) = st.queue.pop_front() {
                 return Some((Ok(ev), st));
+            }
+            if *st.stop.borrow() {
+                return None;
             }
             if st.first {
                 st.first = false;
@@ -102,16 +120,22 @@ pub fn stream(
             if let Some(last) = st.last_sent {
                 tokio::time::sleep_until(last + st.min_gap).await;
             }
-            tokio::select! {
-                changed = st.rx.changed() => {
-                    if changed.is_err() {
-                        return None;
-                    }
+            let wake = {
+                let (stop, rx) = (&mut st.stop, &mut st.rx);
+                tokio::select! {
+                    _ = stop.wait_for(|stop| *stop) => Wake::Stop,
+                    changed = rx.changed() => if changed.is_ok() { Wake::Status } else { Wake::Stop },
+                    _ = tokio::time::sleep(EVENT_POLL) => Wake::Poll,
+                }
+            };
+            match wake {
+                Wake::Stop => return None,
+                Wake::Status => {
                     st.poll_vehicle_events();
                     let ev = st.status_event();
                     st.queue.push_back(ev);
                 }
-                _ = tokio::time::sleep(EVENT_POLL) => st.poll_vehicle_events(),
+                Wake::Poll => st.poll_vehicle_events(),
             }
         }
     })

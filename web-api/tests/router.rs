@@ -1045,3 +1045,35 @@ async fn unknown_path_is_json_404() {
     assert_eq!(r.status, StatusCode::NOT_FOUND);
     assert_eq!(r.json()["code"], "not_found");
 }
+
+// ------------------------------------------------------------------ serving
+
+#[tokio::test]
+async fn graceful_shutdown_ends_open_event_streams() {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let fake = FakeVehicle::new(None);
+    let cfg = ApiConfig::with_token(ApiToken::new(TOKEN).unwrap());
+    let listener = web_api::bind("127.0.0.1:0".parse().unwrap(), &cfg)
+        .await
+        .unwrap();
+    let addr = listener.local_addr().unwrap();
+    let (tx, rx) = tokio::sync::oneshot::channel::<()>();
+    let server = tokio::spawn(web_api::serve_on(listener, fake, cfg, async {
+        let _ = rx.await;
+    }));
+    let mut sock = tokio::net::TcpStream::connect(addr).await.unwrap();
+    sock.write_all(b"GET /api/telemetry HTTP/1.1\r\nHost: x\r\n\r\n")
+        .await
+        .unwrap();
+    let mut buf = vec![0u8; 4096];
+    let n = tokio::time::timeout(std::time::Duration::from_secs(10), sock.read(&mut buf))
+        .await
+        .expect("the stream starts")
+        .unwrap();
+    assert!(String::from_utf8_lossy(&buf[..n]).contains("text/event-stream"));
+    tx.send(()).unwrap();
+    let result = tokio::time::timeout(std::time::Duration::from_secs(10), server)
+        .await
+        .expect("serve_on returns although a dashboard is connected");
+    result.unwrap().unwrap();
+}
