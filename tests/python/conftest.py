@@ -10,7 +10,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from gcs import Gcs, Sitl, mavutil  # noqa: E402
 
-SPEEDUP = float(os.environ.get("USV_SPEEDUP", "50"))
+SPEEDUP = float(os.environ.get("USV_SPEEDUP", "20"))
 
 
 def _connect_udpin():

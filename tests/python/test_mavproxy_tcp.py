@@ -14,7 +14,7 @@ mav = mavutil.mavlink
 @pytest.fixture
 def tcp_gcs():
     port = free_tcp_port()
-    sitl = Sitl([f"tcpin:127.0.0.1:{port}"], speedup=50.0)
+    sitl = Sitl([f"tcpin:127.0.0.1:{port}"], speedup=20.0)
     master = None
     try:
         deadline = time.monotonic() + 30.0

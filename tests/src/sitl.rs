@@ -108,7 +108,7 @@ pub struct SitlOptions {
 impl Default for SitlOptions {
     fn default() -> Self {
         Self {
-            speedup: 50.0,
+            speedup: 20.0,
             seed: 1,
             home: None,
             config_toml: None,
@@ -499,6 +499,12 @@ impl Sitl {
             h.base_mode
                 .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED)
         })
+    }
+
+    /// Vehicle time (as last received) when the harness last sent a GCS
+    /// heartbeat, s: the vehicle stamps it no earlier than this.
+    pub fn last_gcs_heartbeat_s(&self) -> f64 {
+        self.shared.last_hb_sim_ms.load(Ordering::Relaxed) as f64 * 1e-3
     }
 
     /// Stops sending ground-station heartbeats (to trip the GCS failsafe).
@@ -894,6 +900,7 @@ impl Sitl {
     /// Waits until SYS_STATUS reports the PREARM check healthy (the
     /// estimator converged, board alive, gains valid).
     pub async fn wait_prearm_ok(&mut self, timeout_s: f64) -> Result<()> {
+        self.flush(); // a queued SYS_STATUS may predate a state change
         let prearm = MavSysStatusSensor::MAV_SYS_STATUS_PREARM_CHECK;
         self.wait_message(
             "SYS_STATUS with PREARM_CHECK healthy",
@@ -1455,6 +1462,10 @@ async fn wall_heartbeat_task(sock: Arc<UdpSocket>, shared: Arc<Shared>) {
         if let Some(peer) = peer {
             let seq = shared.seq.fetch_add(1, Ordering::Relaxed);
             let _ = sock.send_to(&encode_v2(seq, &gcs_heartbeat()), peer).await;
+            let ms = shared.sim_ms.load(Ordering::Relaxed);
+            if ms != u64::MAX {
+                shared.last_hb_sim_ms.fetch_max(ms, Ordering::Relaxed);
+            }
         }
     }
 }

@@ -345,3 +345,94 @@ async fn auto_without_a_mission_is_refused_and_unknown_modes_and_commands_are_an
     sitl.set_mode(Mode::Hold).await.expect("HOLD");
     sitl.set_mode(Mode::Manual).await.expect("MANUAL");
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn arming_is_refused_with_a_reason_when_the_imu_is_missing() {
+    let mut sitl = Sitl::start(SitlOptions {
+        config_toml: Some("[sitl.world.sensors]\ngnss = { dual_antenna_heading = true }\nimu = { enabled = false }\n".into()),
+        ..SitlOptions::default()
+    })
+    .await
+    .expect("usv sitl starts without an IMU");
+    sitl.wait_sim(20.0).await.expect("20 s pass");
+    let r = sitl
+        .try_arm(false)
+        .await
+        .expect("COMPONENT_ARM_DISARM answered");
+    assert!(
+        !r.accepted(),
+        "no IMU: arming is refused, got {:?}",
+        r.result
+    );
+    let reason = r.texts.iter().find(|t| t.starts_with("PreArm")).cloned();
+    println!("refusal without IMU: {reason:?}");
+    let reason = reason.expect("the refusal has a 'PreArm: ...' STATUSTEXT");
+    let lower = reason.to_lowercase();
+    assert!(
+        lower.contains("imu") || lower.contains("sensor") || lower.contains("estimat"),
+        "the reason names the missing sensor or the estimator: {reason:?}"
+    );
+    let sys = sitl
+        .wait_message("SYS_STATUS", 3.0, |r| match &r.msg {
+            MavMessage::SYS_STATUS(s) => Some(s.clone()),
+            _ => None,
+        })
+        .await
+        .expect("SYS_STATUS");
+    let gyro = MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_3D_GYRO;
+    assert!(
+        !sys.onboard_control_sensors_health.contains(gyro),
+        "SYS_STATUS shows the gyro unhealthy without an IMU (real sensor health bits)"
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn invalid_gains_in_the_config_stop_start_up_with_the_parameter_named() {
+    // -100000 N m s of yaw damping: the 50 Hz loop's discrete pole is far outside (-1, 1).
+    let err = Sitl::start(SitlOptions {
+        config_toml: Some("[params]\nIDA_S22_R = -100000.0\n".into()),
+        ..SitlOptions::default()
+    })
+    .await
+    .expect_err("a vehicle with unstable gains never comes up armable: start-up is refused");
+    let msg = format!("{err:#}");
+    println!("start-up refusal: {msg}");
+    assert!(
+        msg.contains("exited"),
+        "usv sitl exits instead of running with invalid gains: {msg}"
+    );
+    assert!(
+        msg.contains("IDA_S22_R"),
+        "the error names the parameter to fix: {msg}"
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn param_set_does_not_reset_the_estimator_or_block_arming() {
+    // ArduPilot never restarts its EKF for a PARAM_SET: a ground station sets
+    // failsafe parameters and arms straight away.
+    let mut sitl = Sitl::start(SitlOptions::default())
+        .await
+        .expect("usv sitl starts");
+    sitl.wait_prearm_ok(READY_TIMEOUT_S)
+        .await
+        .expect("pre-arm ok");
+    sitl.wait_sim(2.0).await.expect("settled");
+    let before = sitl.statustexts().len();
+    sitl.set_param_ok("FS_TIMEOUT", 6.0)
+        .await
+        .expect("FS_TIMEOUT = 6");
+    sitl.wait_sim(1.0).await.expect("1 s");
+    let texts: Vec<String> = sitl.statustexts()[before..].to_vec();
+    assert!(
+        !texts.iter().any(|t| t.to_lowercase().contains("failsafe")),
+        "changing FS_TIMEOUT raises no failsafe: {texts:?}"
+    );
+    let r = sitl.try_arm(false).await.expect("arm answered");
+    assert!(
+        r.accepted(),
+        "arming right after a PARAM_SET is accepted (the estimator keeps running): {:?} {:?}",
+        r.result,
+        r.texts
+    );
+}
