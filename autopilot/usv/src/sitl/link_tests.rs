@@ -483,3 +483,28 @@ async fn loop_survives_board_unplug_mid_mission() {
     assert!(s.board.stats().connects.load(Ordering::Relaxed) >= 2);
     s.stop().await.expect("stopped");
 }
+
+/// Figure for the report, not a check: lockstep SITL speed while the boat
+/// is under way (`cargo test --release -p usv lockstep_speed -- --ignored --nocapture`).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "measurement"]
+async fn lockstep_speed_under_way() {
+    let dir = tempfile::tempdir().unwrap();
+    let wall = std::time::Instant::now();
+    let (rows, report) = run_session(dir.path(), None, 120.0).await;
+    let wall_s = wall.elapsed().as_secs_f64();
+    let last: Vec<f64> = rows[rows.len() - 1]
+        .split(',')
+        .map(|x| x.parse().unwrap())
+        .collect();
+    eprintln!(
+        "lockstep: {:.1} s simulated in {wall_s:.2} s wall = {:.0}x (loop's own figure {:.0}x); final position {:.1} N {:.1} E; tick compute median {:.1} us p99 {:.1} us",
+        last[0],
+        last[0] / wall_s,
+        report.sim_speed,
+        last[1],
+        last[2],
+        report.compute_s.median * 1e6,
+        report.compute_s.p99 * 1e6
+    );
+}

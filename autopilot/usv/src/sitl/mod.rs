@@ -444,7 +444,7 @@ pub async fn start_sitl(
             Some(1.0)
         },
         lockstep: cfg.sitl.lockstep,
-        lockstep_timeout_s: 1.0,
+        lockstep_timeout_s: 5.0,
         transport,
         truth: Some(truth_tx),
     })
