@@ -322,6 +322,16 @@ impl State {
     }
 }
 
+/// True when a parameter the control pipeline uses changed (controller
+/// choice, IDA-PBC, observer and baseline gains). Failsafe, mission and
+/// fence parameters live in the vehicle only and never touch the pipeline.
+fn control_params_differ(a: &autopilot::params::Params, b: &autopilot::params::Params) -> bool {
+    a.controller != b.controller
+        || a.ida_pbc != b.ida_pbc
+        || a.observer != b.observer
+        || a.los_pid != b.los_pid
+}
+
 fn vehicle_health(p: &Pipeline, t_s: f64) -> (NavStatus, bool, Option<autopilot::VesselState>) {
     let h = p.nav_health(t_s);
     let est = p.estimator().estimate(t_s);
@@ -513,7 +523,7 @@ pub async fn run(
         };
         let (reference, armed, params_changed) = io.vehicle.with(|v| {
             v.observe(t, &obs);
-            let changed = *v.params() != st.pipeline_config.params;
+            let changed = control_params_differ(v.params(), &st.pipeline_config.params);
             (
                 v.reference_at(t),
                 v.armed(),
