@@ -31,6 +31,24 @@
 //! a held command on ideal thrusters; [`crate::allocation::ThrusterLag`] gives
 //! all three for lagging ones). The correction is a feed-forward of measured
 //! quantities, so the stability for any alpha*dt is unchanged.
+//!
+//! ## Current variant (off by default; not in the paper)
+//! An ocean current is fixed in the world frame, but its force on the hull,
+//! tau_c = f(nu - nu_c) - f(nu) + M nu_c_dot with nu_c = [R(psi)^T v_c, 0]
+//! and nu_c_dot = -S(r) nu_c (relative-velocity hydrodynamics, Fossen 2021
+//! sec. 10.3), turns with the heading and the speed. In a tight turn (r up to
+//! 1.4 rad/s on the `bow` scenario) the first-order filter above lags it by
+//! tens of newtons. With a current gain gamma > 0 the observer also
+//! estimates v_c (north-east, m/s): each interval one damped Gauss-Newton
+//! step on the momentum residual, v_c += (1 - e^{-gamma Ts}) (J^T W J)^-1
+//! J^T W (residual - tau_c) (the current explains what it can: a world-fixed
+//! force such as wind becomes an equivalent current),
+//! J = d tau_c / d v_c at both ends of the interval, W = M^-2 (acceleration
+//! units), and the paper's filter (rate alpha) runs on what the current does
+//! not explain, z. The estimate is tauhat = tau_c(nu, psi, v_c) + z: a
+//! constant current is then followed through any turn without lag. This
+//! needs the heading ([`DisturbanceObserver::step_interval_at`]); gamma = 0
+//! is exactly the paper's observer.
 
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
@@ -48,6 +66,11 @@ pub const DT_MAX_S: f64 = 1.0;
 /// Largest accepted per-axis gain, 1/s (any alpha*dt is stable; this only
 /// rejects typos).
 pub const ALPHA_MAX_PER_S: f64 = 1e6;
+/// Largest accepted current gain gamma, 1/s.
+pub const CURRENT_GAIN_MAX_PER_S: f64 = 10.0;
+/// Largest current speed the estimate may take, m/s (beyond any tidal
+/// stream a 3 m/s boat could work in; bounds the estimate on bad data).
+pub const CURRENT_MAX_M_S: f64 = 3.0;
 
 /// Why the observer refused a gain or a sample; names the field and the value.
 #[derive(Debug, Clone, PartialEq, Error)]
@@ -57,6 +80,14 @@ pub enum ObserverError {
     BadAlpha {
         /// `u`, `v` or `r`.
         axis: &'static str,
+        /// The rejected value.
+        value: f64,
+    },
+    /// The current gain gamma is negative, non-finite or above [`CURRENT_GAIN_MAX_PER_S`].
+    #[error(
+        "observer current gain `current_gain_per_s` = {value} 1/s is invalid: must be in [0, 10]"
+    )]
+    BadCurrentGain {
         /// The rejected value.
         value: f64,
     },
@@ -71,7 +102,7 @@ pub enum ObserverError {
     /// sample starts a new difference.
     #[error("observer input `{input}` = {value} is not finite")]
     NonFinite {
-        /// `nu` or `applied_tau`.
+        /// `nu`, `applied_tau` or `psi`.
         input: &'static str,
         /// The first non-finite component.
         value: f64,
@@ -84,6 +115,7 @@ struct Sample {
     momentum: Vector3<f64>,
     drift_n: Vector3<f64>,
     nu: Vector3<f64>,
+    psi_rad: f64,
 }
 
 /// Generalised thrust [N, N, N m] actually applied over the interval that
@@ -132,6 +164,15 @@ pub struct DisturbanceObserver {
     model: VesselParams,
     estimate_n: Vector3<f64>,
     prev: Option<Sample>,
+    /// Current gain gamma, 1/s (0: the paper's observer).
+    #[serde(default)]
+    current_gain_per_s: f64,
+    /// Current estimate v_c [north, east], m/s.
+    #[serde(default)]
+    current_ne_m_s: nalgebra::Vector2<f64>,
+    /// The part of the estimate the current does not explain, z [N, N, N m].
+    #[serde(default)]
+    body_n: Vector3<f64>,
 }
 
 impl DisturbanceObserver {
@@ -153,7 +194,58 @@ impl DisturbanceObserver {
             model,
             estimate_n: Vector3::zeros(),
             prev: None,
+            current_gain_per_s: 0.0,
+            current_ne_m_s: nalgebra::Vector2::zeros(),
+            body_n: Vector3::zeros(),
         })
+    }
+
+    /// Turns on the current variant (module docs) with gain gamma, 1/s, in
+    /// [0, 10] (0 keeps the paper's observer). Feed it with
+    /// [`step_interval_at`](Self::step_interval_at).
+    pub fn with_current_gain(mut self, gain_per_s: f64) -> Result<Self, ObserverError> {
+        if !(gain_per_s.is_finite() && (0.0..=CURRENT_GAIN_MAX_PER_S).contains(&gain_per_s)) {
+            return Err(ObserverError::BadCurrentGain { value: gain_per_s });
+        }
+        self.current_gain_per_s = gain_per_s;
+        Ok(self)
+    }
+
+    /// Current estimate v_c [north, east], m/s (`None` with the variant off).
+    pub fn current_ne_m_s(&self) -> Option<nalgebra::Vector2<f64>> {
+        (self.current_gain_per_s > 0.0).then_some(self.current_ne_m_s)
+    }
+
+    /// Force of the current `vc` [north, east] m/s on a hull with velocity
+    /// `nu` at heading `psi_rad`: f(nu - nu_c) - f(nu) + M nu_c_dot (module docs), [N, N, N m].
+    pub fn current_force(
+        &self,
+        nu: &Vector3<f64>,
+        psi_rad: f64,
+        vc: &nalgebra::Vector2<f64>,
+    ) -> Vector3<f64> {
+        let m = &self.model;
+        let (s, c) = psi_rad.sin_cos();
+        let nu_c = Vector3::new(c * vc.x + s * vc.y, -s * vc.x + c * vc.y, 0.0);
+        let nu_c_dot = Vector3::new(nu.z * nu_c.y, -nu.z * nu_c.x, 0.0);
+        m.drift_force(&(nu - nu_c)) - m.drift_force(nu) + m.momentum(&nu_c_dot)
+    }
+
+    /// d current_force / d v_c (3 x 2) by central differences: exact, the
+    /// force is at most quadratic in v_c for linear-plus-Coriolis models.
+    fn current_jacobian(&self, nu: &Vector3<f64>, psi_rad: f64) -> nalgebra::Matrix3x2<f64> {
+        let h = 0.01;
+        let mut j = nalgebra::Matrix3x2::zeros();
+        for k in 0..2 {
+            let mut e = nalgebra::Vector2::zeros();
+            e[k] = h;
+            let vp = self.current_ne_m_s + e;
+            let vm = self.current_ne_m_s - e;
+            let col = (self.current_force(nu, psi_rad, &vp) - self.current_force(nu, psi_rad, &vm))
+                / (2.0 * h);
+            j.set_column(k, &col);
+        }
+        j
     }
 
     /// Per-axis gains [alpha_u, alpha_v, alpha_r], 1/s.
@@ -166,9 +258,11 @@ impl DisturbanceObserver {
         self.estimate_n
     }
 
-    /// Forgets the estimate and the previous sample.
+    /// Forgets the estimate (and the current) and the previous sample.
     pub fn reset(&mut self) {
         self.estimate_n = Vector3::zeros();
+        self.body_n = Vector3::zeros();
+        self.current_ne_m_s = nalgebra::Vector2::zeros();
         self.prev = None;
     }
 
@@ -193,7 +287,9 @@ impl DisturbanceObserver {
             .unwrap_or(self.estimate_n)
     }
 
-    /// As [`step`](Self::step) with the thrust's mean and end values over the interval.
+    /// As [`step`](Self::step) with the thrust's mean and end values over the
+    /// interval. Takes the heading as 0: use
+    /// [`step_interval_at`](Self::step_interval_at) with the current variant.
     pub fn step_interval(
         &mut self,
         nu: &Vector3<f64>,
@@ -203,15 +299,46 @@ impl DisturbanceObserver {
         self.try_step(nu, applied, dt_s).unwrap_or(self.estimate_n)
     }
 
-    /// As [`step_interval`](Self::step_interval), but says why a sample was
-    /// rejected. On a bad dt the sample still primes the next difference; on
-    /// a non-finite input the previous sample is dropped.
+    /// As [`step_interval`](Self::step_interval) at heading `psi_rad` (rad,
+    /// from north clockwise), which the current variant needs.
+    pub fn step_interval_at(
+        &mut self,
+        psi_rad: f64,
+        nu: &Vector3<f64>,
+        applied: &AppliedThrust,
+        dt_s: f64,
+    ) -> Vector3<f64> {
+        self.try_step_at(psi_rad, nu, applied, dt_s)
+            .unwrap_or(self.estimate_n)
+    }
+
+    /// As [`try_step_at`](Self::try_step_at) at heading 0.
     pub fn try_step(
         &mut self,
         nu: &Vector3<f64>,
         applied: &AppliedThrust,
         dt_s: f64,
     ) -> Result<Vector3<f64>, ObserverError> {
+        self.try_step_at(0.0, nu, applied, dt_s)
+    }
+
+    /// As [`step_interval_at`](Self::step_interval_at), but says why a sample
+    /// was rejected. On a bad dt the sample still primes the next difference;
+    /// on a non-finite input the previous sample is dropped.
+    pub fn try_step_at(
+        &mut self,
+        psi_rad: f64,
+        nu: &Vector3<f64>,
+        applied: &AppliedThrust,
+        dt_s: f64,
+    ) -> Result<Vector3<f64>, ObserverError> {
+        if !psi_rad.is_finite() {
+            self.prev = None;
+            return Err(ObserverError::NonFinite {
+                input: "psi",
+                value: psi_rad,
+            });
+        }
         if let Some(value) = nu.iter().copied().find(|x| !x.is_finite()) {
             self.prev = None;
             return Err(ObserverError::NonFinite { input: "nu", value });
@@ -232,6 +359,7 @@ impl DisturbanceObserver {
             momentum: self.model.momentum(nu),
             drift_n: self.model.drift_force(nu),
             nu: *nu,
+            psi_rad,
         };
         let prev = self.prev.replace(now);
         if !(dt_s.is_finite() && (DT_MIN_S..=DT_MAX_S).contains(&dt_s)) {
@@ -247,11 +375,48 @@ impl DisturbanceObserver {
         // Mean of tau_d over the interval: momentum balance of eq. 6 integrated
         // exactly for p, by the end-corrected trapezoidal rule for f.
         let residual = (now.momentum - prev.momentum) / dt_s - mean_f - applied.mean_n;
-        for i in 0..3 {
-            // Exact ZOH discretisation of tauhat_dot = alpha (residual - tauhat) (eq. 19).
-            let phi = (-self.alpha_per_s[i] * dt_s).exp();
-            self.estimate_n[i] = phi * self.estimate_n[i] + (1.0 - phi) * residual[i];
+        if self.current_gain_per_s <= 0.0 {
+            for i in 0..3 {
+                // Exact ZOH discretisation of tauhat_dot = alpha (residual - tauhat) (eq. 19).
+                let phi = (-self.alpha_per_s[i] * dt_s).exp();
+                self.estimate_n[i] = phi * self.estimate_n[i] + (1.0 - phi) * residual[i];
+            }
+            return Ok(self.estimate_n);
         }
+        // Current variant: interval means (trapezoid) of the current's force and Jacobian.
+        let mean_c = |o: &Self| {
+            0.5 * (o.current_force(&prev.nu, prev.psi_rad, &o.current_ne_m_s)
+                + o.current_force(&now.nu, now.psi_rad, &o.current_ne_m_s))
+        };
+        let jac = 0.5
+            * (self.current_jacobian(&prev.nu, prev.psi_rad)
+                + self.current_jacobian(&now.nu, now.psi_rad));
+        let w = Vector3::new(
+            self.model.m11_kg.powi(-2),
+            self.model.m22_kg.powi(-2),
+            self.model.m33_kg_m2.powi(-2),
+        );
+        let jw = jac.transpose() * nalgebra::Matrix3::from_diagonal(&w);
+        let err = residual - mean_c(self);
+        if let Some(inv) = (jw * jac).try_inverse() {
+            let step = inv * (jw * err);
+            let gain = 1.0 - (-self.current_gain_per_s * dt_s).exp();
+            let vc = self.current_ne_m_s + gain * step;
+            let speed = vc.norm();
+            self.current_ne_m_s = if speed > CURRENT_MAX_M_S {
+                vc * (CURRENT_MAX_M_S / speed)
+            } else {
+                vc
+            };
+        }
+        let rest = residual - mean_c(self);
+        for i in 0..3 {
+            // The paper's filter (eq. 19, exact ZOH) on what the current does not explain.
+            let phi = (-self.alpha_per_s[i] * dt_s).exp();
+            self.body_n[i] = phi * self.body_n[i] + (1.0 - phi) * rest[i];
+        }
+        self.estimate_n =
+            self.current_force(&now.nu, now.psi_rad, &self.current_ne_m_s) + self.body_n;
         Ok(self.estimate_n)
     }
 
@@ -513,6 +678,129 @@ mod tests {
             matches!(e, ObserverError::NonFinite { input: "applied_tau", value } if value.is_infinite())
         );
         assert_eq!(obs.estimate(), Vector3::zeros());
+    }
+
+    /// Turning boat in a constant current, integrated independently in
+    /// water-relative form (RK4, 1 ms): M nu_r_dot = f(nu_r) + tau,
+    /// position_dot = R(psi) [u_r, v_r] + v_c. Returns rows (t, psi, nu, tau_d
+    /// = M nu_dot - f(nu) - tau) after feeding `obs` at 50 Hz with the heading.
+    fn current_run(
+        obs: &mut DisturbanceObserver,
+        vc: [f64; 2],
+        duration: f64,
+    ) -> Vec<(f64, Vector3<f64>, Vector3<f64>)> {
+        let m = VesselParams::default();
+        let (dt, sub) = (0.02, 20);
+        let h = dt / sub as f64;
+        let vc = nalgebra::Vector2::new(vc[0], vc[1]);
+        // x = [psi, u_r, v_r, r] (position is not needed by the observer).
+        let mut x = [0.0f64, 0.0, 0.0, 0.0];
+        let nu_of = |x: &[f64; 4]| {
+            let (s, c) = x[0].sin_cos();
+            Vector3::new(x[1] + c * vc.x + s * vc.y, x[2] - s * vc.x + c * vc.y, x[3])
+        };
+        let deriv = |x: &[f64; 4], tau: &Vector3<f64>| {
+            let a = m.acceleration(&Vector3::new(x[1], x[2], x[3]), tau);
+            [x[3], a.x, a.y, a.z]
+        };
+        let mut out = Vec::new();
+        obs.step_interval_at(x[0], &nu_of(&x), &AppliedThrust::default(), dt);
+        for k in 1..=(duration / dt).round() as usize {
+            let held = thrust((k - 1) as f64 * dt);
+            for _ in 0..sub {
+                let add = |x: &[f64; 4], d: &[f64; 4], c: f64| {
+                    let mut y = *x;
+                    for i in 0..4 {
+                        y[i] += c * d[i];
+                    }
+                    y
+                };
+                let k1 = deriv(&x, &held);
+                let k2 = deriv(&add(&x, &k1, h / 2.0), &held);
+                let k3 = deriv(&add(&x, &k2, h / 2.0), &held);
+                let k4 = deriv(&add(&x, &k3, h), &held);
+                for i in 0..4 {
+                    x[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+                }
+            }
+            let nu = nu_of(&x);
+            let est = obs.step_interval_at(x[0], &nu, &AppliedThrust::held(held), dt);
+            // True disturbance: M nu_dot - f(nu) - tau with nu_dot = nu_r_dot + nu_c_dot.
+            let nu_r = Vector3::new(x[1], x[2], x[3]);
+            let a_r = m.acceleration(&nu_r, &held);
+            let nu_c = nu - nu_r;
+            let nu_dot = a_r + Vector3::new(x[3] * nu_c.y, -x[3] * nu_c.x, 0.0);
+            let td = m.momentum(&nu_dot) - m.drift_force(&nu) - held;
+            out.push((k as f64 * dt, est, td));
+        }
+        out
+    }
+
+    fn rms_after(rows: &[(f64, Vector3<f64>, Vector3<f64>)], from_s: f64) -> f64 {
+        let e: Vec<f64> = rows
+            .iter()
+            .filter(|r| r.0 >= from_s)
+            .map(|(_, e, d)| (e - d).norm_squared())
+            .collect();
+        (e.iter().sum::<f64>() / e.len() as f64).sqrt()
+    }
+
+    #[test]
+    fn current_variant_follows_a_turning_boat_without_lag() {
+        // 0.3 m/s towards north-east, as the `bow` scenario; the thrust sweep
+        // turns the boat at up to 0.7 rad/s, so the current's body-frame force
+        // (about d22 * 0.3 = 43 N) rotates.
+        let vc = [0.212, 0.212];
+        let m = VesselParams::default();
+        let mut paper = DisturbanceObserver::new(Vector3::repeat(1.5), m.clone()).unwrap();
+        let mut cur = DisturbanceObserver::new(Vector3::repeat(1.5), m.clone())
+            .unwrap()
+            .with_current_gain(1.0)
+            .unwrap();
+        let e_paper = rms_after(&current_run(&mut paper, vc, 60.0), 30.0);
+        let e_cur = rms_after(&current_run(&mut cur, vc, 60.0), 30.0);
+        let c = cur.current_ne_m_s().unwrap();
+        eprintln!(
+            "turning in a 0.3 m/s current, RMS error after 30 s: paper {e_paper:.3} N, current variant {e_cur:.2e} N, v_c = {c:?}"
+        );
+        // The paper's filter lags a force rotating at r by ~ |F| r / alpha: newtons.
+        assert!(e_paper > 1.0, "paper observer {e_paper} N");
+        // The variant's model is exact for this plant: after 30 gain time
+        // constants only the O(Ts^2) interval-mean error of the state-dependent
+        // force remains (mm/s-level current error at most).
+        assert!(
+            e_cur < 0.02 * e_paper,
+            "variant {e_cur} N vs paper {e_paper} N"
+        );
+        assert!(
+            (c - nalgebra::Vector2::new(vc[0], vc[1])).norm() < 2e-3,
+            "current estimate {c:?}"
+        );
+    }
+
+    #[test]
+    fn zero_current_gain_is_the_papers_observer() {
+        let m = VesselParams::default();
+        let mut a = DisturbanceObserver::new(Vector3::repeat(2.0), m.clone()).unwrap();
+        let mut b = DisturbanceObserver::new(Vector3::repeat(2.0), m)
+            .unwrap()
+            .with_current_gain(0.0)
+            .unwrap();
+        let ra = current_run(&mut a, [0.1, -0.2], 10.0);
+        let rb = current_run(&mut b, [0.1, -0.2], 10.0);
+        assert!(ra.iter().zip(&rb).all(|(x, y)| x.1 == y.1));
+        assert!(b.current_ne_m_s().is_none());
+    }
+
+    #[test]
+    fn bad_current_gain_is_refused() {
+        let o = DisturbanceObserver::new(Vector3::repeat(1.0), VesselParams::default()).unwrap();
+        for g in [-0.1, 11.0, f64::NAN] {
+            assert!(matches!(
+                o.clone().with_current_gain(g),
+                Err(ObserverError::BadCurrentGain { .. })
+            ));
+        }
     }
 
     #[test]

@@ -11,8 +11,9 @@
 //! controller = "ida-pbc"          # CTRL_TYPE: "ida-pbc" (0) or "los-pid" (1)
 //! loop_rate_hz = 50.0             # LOOP_RATE_HZ
 //! arming_check = 1                # ARMING_CHECK
-//! [ida_pbc]                       # IDA_*: kd1, kd2, s22_u, s22_r, delta_m, cg_comp, cg_comp_min_speed_m_s, cg_comp_sideslip
-//! [observer]                      # OBS_*: enable, alpha_u, alpha_v, alpha_r
+//! [ida_pbc]                       # IDA_*: kd1, kd2, s22_u, s22_r, delta_m, cg_comp, cg_comp_min_speed_m_s, cg_comp_sideslip,
+//!                                 #   cg_comp_yaw_frac, cg_comp_heading_bw_rad_s
+//! [observer]                      # OBS_*: enable, alpha_u, alpha_v, alpha_r, current_gain_per_s
 //! [los_pid]                       # LOS_*: see LosPidGains
 //! [mission]                       # wp_speed_m_s, wp_accel_m_s2, wp_radius_m, speed_max_m_s
 //! [failsafe]                      # gcs_enable, action, timeout_s, ekf_thresh_m, board_timeout_s
@@ -130,6 +131,9 @@ pub struct ObserverParams {
     pub alpha_v: f64,
     /// OBS_ALPHA_R: yaw gain alpha, 1/s, [0, 1000].
     pub alpha_r: f64,
+    /// OBS_CUR_GAIN: rate gamma of the world-frame current estimate, 1/s,
+    /// [0, 10]; 0 (default) is the paper's observer (see [`crate::observer`]).
+    pub current_gain_per_s: f64,
 }
 
 impl Default for ObserverParams {
@@ -140,6 +144,7 @@ impl Default for ObserverParams {
             alpha_u: 1.5,
             alpha_v: 1.5,
             alpha_r: 1.5,
+            current_gain_per_s: 0.0,
         }
     }
 }
@@ -554,6 +559,26 @@ static TABLE: &[Entry] = &[
         "CG shift along the modelled heading (tangent minus sideslip)",
         |p| p.ida_pbc.cg_comp_sideslip
     ),
+    float!(
+        "IDA_CG_YAWFRAC",
+        "ida_pbc.cg_comp_yaw_frac",
+        "",
+        0.0,
+        1.0,
+        0.7,
+        "Share of the largest yaw moment the CG-shift heading may ask (0: unlimited)",
+        |p| p.ida_pbc.cg_comp_yaw_frac
+    ),
+    float!(
+        "IDA_CG_HDG_BW",
+        "ida_pbc.cg_comp_heading_bw_rad_s",
+        "rad/s",
+        0.5,
+        50.0,
+        4.0,
+        "Bandwidth of the CG-shift heading filter",
+        |p| p.ida_pbc.cg_comp_heading_bw_rad_s
+    ),
     flag!(
         "OBS_ENABLE",
         "observer.enable",
@@ -590,6 +615,16 @@ static TABLE: &[Entry] = &[
         1.5,
         "Observer gain alpha, yaw",
         |p| p.observer.alpha_r
+    ),
+    float!(
+        "OBS_CUR_GAIN",
+        "observer.current_gain_per_s",
+        "1/s",
+        0.0,
+        10.0,
+        0.0,
+        "Observer: rate of the world-frame current estimate (0: paper's observer)",
+        |p| p.observer.current_gain_per_s
     ),
     float!(
         "LOS_POS_P",

@@ -150,10 +150,10 @@ impl Pipeline {
             ),
         };
         let observer = if p.observer.enable {
-            Some(DisturbanceObserver::new(
-                p.observer.alpha_per_s(),
-                config.model.clone(),
-            )?)
+            Some(
+                DisturbanceObserver::new(p.observer.alpha_per_s(), config.model.clone())?
+                    .with_current_gain(p.observer.current_gain_per_s)?,
+            )
         } else {
             None
         };
@@ -231,7 +231,7 @@ impl Pipeline {
         .filter(VesselState::is_finite);
 
         let disturbance_n = match (state, self.observer.as_mut()) {
-            (Some(s), Some(o)) => o.step_interval(&s.nu(), &applied, dt_s),
+            (Some(s), Some(o)) => o.step_interval_at(s.psi_rad, &s.nu(), &applied, dt_s),
             (None, Some(o)) => {
                 o.reset();
                 Vector3::zeros()

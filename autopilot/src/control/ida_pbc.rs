@@ -39,6 +39,22 @@
 //! the controller then has state and uses `dt_s`). Then the look-ahead point
 //! on p_t and the CG on p_d are one consistent motion of the hull, and the
 //! stable zero dynamics (NOTES.md) bring the boat onto it.
+//!
+//! ## Feasible heading for the shift (`cg_comp_yaw_frac`)
+//! The heading chi - beta of a hull on the reference can ask more yaw moment
+//! than the thrusters have: on the `bow` scenario in its 0.3 m/s current the
+//! lobe ends need up to 180 N m and 2.1 rad/s from a 73.6 N m boat. Shifting
+//! along that heading then drags the tracked point around faster than any
+//! hull can turn, the yaw moment saturates, and the look-ahead error grows.
+//! With `cg_comp_yaw_frac` = k > 0 the shift is taken along a heading psi_s
+//! that follows chi - beta through a critically damped second-order filter
+//! (bandwidth `cg_comp_heading_bw_rad_s`, with the raw heading's rate and
+//! acceleration fed forward, so psi_s = chi - beta exactly wherever that is
+//! feasible) whose acceleration is limited to what k times the largest yaw
+//! moment gives a hull with yaw damping: |m33 psi_s_ddot + d33 psi_s_dot| <=
+//! k tau_r,max. The tracked point stays C2 (its velocity and acceleration
+//! come from the filter state), the law is unchanged, and where the
+//! reference is infeasible the CG leaves p_d by the least turn it must.
 
 use nalgebra::Vector2;
 use serde::{Deserialize, Serialize};
@@ -46,7 +62,7 @@ use serde::{Deserialize, Serialize};
 use super::{ControlError, ControlInput, ControlOutput, Controller, ControllerKind};
 use crate::guidance::RefSample;
 use crate::model::VesselParams;
-use crate::state::{rotation, skew};
+use crate::state::{rotation, skew, wrap_pi};
 
 /// Tunable gains of the IDA-PBC tracker. JSON/TOML names are the field names.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -73,12 +89,20 @@ pub struct IdaPbcGains {
     /// With `cg_comp`: take the shift along the reference motion's heading
     /// (tangent minus the modelled sideslip) instead of the tangent.
     pub cg_comp_sideslip: bool,
+    /// With `cg_comp`: fraction of the largest yaw moment the shift heading
+    /// may ask (module docs, "Feasible heading"), [0, 1]; 0 turns the limit off.
+    pub cg_comp_yaw_frac: f64,
+    /// Bandwidth of the shift-heading filter, rad/s, [0.5, 50].
+    pub cg_comp_heading_bw_rad_s: f64,
 }
 
 impl Default for IdaPbcGains {
     /// Gains tuned for the default boat with thrust limits at 50 Hz (NOTES.md,
     /// "Gains that worked on the realistic case"): Kd 1.2, S22 diag(-500, 0, -60),
-    /// delta 0.5 m, CG compensation on.
+    /// delta 0.5 m, CG compensation on with the sideslip model and the shift
+    /// heading limited to 0.7 of the largest yaw moment, filter bandwidth
+    /// 4 rad/s (the best of a grid on `bow`, yaw_frac 0.5-0.7, bandwidth
+    /// 2-8 rad/s; it also lowers the CG error on `circle` and `harbor`).
     fn default() -> Self {
         Self {
             kd1: 1.2,
@@ -89,6 +113,8 @@ impl Default for IdaPbcGains {
             cg_comp: true,
             cg_comp_min_speed_m_s: 0.2,
             cg_comp_sideslip: true,
+            cg_comp_yaw_frac: 0.7,
+            cg_comp_heading_bw_rad_s: 4.0,
         }
     }
 }
@@ -99,7 +125,8 @@ impl IdaPbcGains {
     /// give delta; 0.5 m is a third of the 1.5 m hull, the value of NOTES.md's
     /// numerical check (look-ahead RMS 1.5e-3 m at 50 Hz, reproduced by the
     /// tests here), and any delta > 0 keeps the sway zero dynamics stable in
-    /// forward motion (NOTES.md).
+    /// forward motion (NOTES.md). The shift-heading limit is off (the paper's
+    /// thrusters are ideal).
     pub fn paper() -> Self {
         Self {
             kd1: 0.65,
@@ -108,6 +135,8 @@ impl IdaPbcGains {
             s22_r: -1700.0,
             delta_m: 0.5,
             cg_comp: false,
+            // Ideal thrusters: no yaw-moment budget to respect.
+            cg_comp_yaw_frac: 0.0,
             ..Self::default()
         }
     }
@@ -115,7 +144,20 @@ impl IdaPbcGains {
     /// Range checks that do not depend on the loop rate (that check is in
     /// [`crate::params::Params::validate`]).
     pub fn validate(&self) -> Result<(), ControlError> {
-        let checks: [(&'static str, f64, bool, &'static str); 6] = [
+        let checks: [(&'static str, f64, bool, &'static str); 8] = [
+            (
+                "cg_comp_yaw_frac",
+                self.cg_comp_yaw_frac,
+                self.cg_comp_yaw_frac.is_finite() && (0.0..=1.0).contains(&self.cg_comp_yaw_frac),
+                "must be in [0, 1]",
+            ),
+            (
+                "cg_comp_heading_bw_rad_s",
+                self.cg_comp_heading_bw_rad_s,
+                self.cg_comp_heading_bw_rad_s.is_finite()
+                    && (0.5..=50.0).contains(&self.cg_comp_heading_bw_rad_s),
+                "must be in [0.5, 50]",
+            ),
             (
                 "kd1",
                 self.kd1,
@@ -216,6 +258,8 @@ pub struct IdaPbcController {
     gains: IdaPbcGains,
     model: VesselParams,
     slip: Option<SideslipState>,
+    #[serde(default)]
+    head: Option<ShiftHeading>,
     #[serde(skip)]
     last: Option<IdaPbcTerms>,
 }
@@ -228,6 +272,7 @@ impl IdaPbcController {
             gains,
             model,
             slip: None,
+            head: None,
             last: None,
         })
     }
@@ -252,6 +297,72 @@ impl IdaPbcController {
     /// Sideslip state of the CG compensation (`None` when off or slow).
     pub fn sideslip(&self) -> Option<SideslipState> {
         self.slip
+    }
+
+    /// State of the feasible shift heading (`None` when off or slow).
+    pub fn shift_heading(&self) -> Option<ShiftHeading> {
+        self.head
+    }
+
+    /// The heading chi - beta of a hull on the reference, with rate and
+    /// acceleration; `None` when the shift is off or the reference slow.
+    fn raw_heading(&self, reference: &RefSample, tau2_n: f64) -> Option<(f64, f64, f64)> {
+        let vmin = 0.5 * self.gains.cg_comp_min_speed_m_s;
+        let beta = self
+            .slip
+            .and_then(|st| {
+                sideslip_rates(&self.model, reference, st.beta_rad, tau2_n, vmin)
+                    .map(|(b_dot, b_ddot)| (st.beta_rad, b_dot, b_ddot))
+            })
+            .unwrap_or((0.0, 0.0, 0.0));
+        let (chi, chi_dot, chi_ddot) = course(reference, vmin)?;
+        Some((chi - beta.0, chi_dot - beta.1, chi_ddot - beta.2))
+    }
+
+    /// Acceleration of the shift-heading filter toward `raw`, limited by the
+    /// yaw-moment budget (module docs, "Feasible heading").
+    fn heading_accel(&self, h: &ShiftHeading, raw: (f64, f64, f64)) -> f64 {
+        let g = &self.gains;
+        let m = &self.model;
+        let w = g.cg_comp_heading_bw_rad_s;
+        let a = raw.2 + 2.0 * w * (raw.1 - h.rate_rad_s) + w * w * wrap_pi(raw.0 - h.psi_rad);
+        let budget = g.cg_comp_yaw_frac * m.max_yaw_moment_n_m();
+        let damp = m.d33_n_m_s * h.rate_rad_s + m.d33q_n_m_s2 * h.rate_rad_s.abs() * h.rate_rad_s;
+        a.clamp(
+            (-budget - damp) / m.m33_kg_m2,
+            (budget - damp) / m.m33_kg_m2,
+        )
+    }
+
+    /// Advances the feasible shift heading over `dt_s` with last step's
+    /// acceleration, then sets the new one; started on the raw heading.
+    fn advance_heading(&mut self, input: &ControlInput, dt_s: f64) {
+        let g = &self.gains;
+        if !(g.cg_comp && g.cg_comp_yaw_frac > 0.0) || input.check().is_err() {
+            self.head = None;
+            return;
+        }
+        let Some(raw) = self.raw_heading(&input.reference, input.disturbance_n.y) else {
+            self.head = None;
+            return;
+        };
+        let mut h = match self.head {
+            Some(h) if dt_s.is_finite() && dt_s > 0.0 && dt_s <= 0.5 => ShiftHeading {
+                psi_rad: wrap_pi(
+                    h.psi_rad + dt_s * h.rate_rad_s + 0.5 * dt_s * dt_s * h.accel_rad_s2,
+                ),
+                rate_rad_s: h.rate_rad_s + dt_s * h.accel_rad_s2,
+                accel_rad_s2: 0.0,
+            },
+            Some(h) => h,
+            None => ShiftHeading {
+                psi_rad: raw.0,
+                rate_rad_s: raw.1,
+                accel_rad_s2: 0.0,
+            },
+        };
+        h.accel_rad_s2 = self.heading_accel(&h, raw);
+        self.head = Some(h);
     }
 
     /// Advances the reference-motion sideslip to the current reference
@@ -310,20 +421,19 @@ impl IdaPbcController {
         if !self.gains.cg_comp {
             return (reference.pos_m, reference.vel_m_s, reference.acc_m_s2);
         }
-        let vmin = 0.5 * self.gains.cg_comp_min_speed_m_s;
-        let beta = self
-            .slip
-            .and_then(|st| {
-                sideslip_rates(&self.model, reference, st.beta_rad, tau2_n, vmin)
-                    .map(|(b_dot, b_ddot)| (st.beta_rad, b_dot, b_ddot))
-            })
-            .unwrap_or((0.0, 0.0, 0.0));
-        let (g, g_dot, g_ddot) = cg_shift(
-            reference,
-            self.gains.delta_m,
-            self.gains.cg_comp_min_speed_m_s,
-            beta,
-        );
+        let heading = match (self.head, self.gains.cg_comp_yaw_frac > 0.0) {
+            (Some(h), true) => Some((h.psi_rad, h.rate_rad_s, h.accel_rad_s2)),
+            _ => self.raw_heading(reference, tau2_n),
+        };
+        let (g, g_dot, g_ddot) = match heading {
+            Some(hd) => cg_shift_along(
+                reference,
+                self.gains.delta_m,
+                self.gains.cg_comp_min_speed_m_s,
+                hd,
+            ),
+            None => (Vector2::zeros(), Vector2::zeros(), Vector2::zeros()),
+        };
         (
             reference.pos_m + g,
             reference.vel_m_s + g_dot,
@@ -403,6 +513,7 @@ impl IdaPbcController {
 impl Controller for IdaPbcController {
     fn step(&mut self, input: &ControlInput, dt_s: f64) -> ControlOutput {
         self.advance_sideslip(input, dt_s);
+        self.advance_heading(input, dt_s);
         self.last = self.compute(input);
         match self.last {
             Some(t) => ControlOutput {
@@ -417,12 +528,24 @@ impl Controller for IdaPbcController {
 
     fn reset(&mut self) {
         self.slip = None;
+        self.head = None;
         self.last = None;
     }
 
     fn kind(&self) -> ControllerKind {
         ControllerKind::IdaPbc
     }
+}
+
+/// Feasible heading the CG shift is taken along (module docs, "Feasible heading").
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct ShiftHeading {
+    /// Heading psi_s, rad, in (-pi, pi].
+    pub psi_rad: f64,
+    /// psi_s_dot, rad/s.
+    pub rate_rad_s: f64,
+    /// psi_s_ddot commanded for the next interval, rad/s^2.
+    pub accel_rad_s2: f64,
 }
 
 /// Sideslip of the reference motion, for the CG compensation (module docs).
@@ -453,6 +576,42 @@ pub fn cg_shift(
     min_speed_m_s: f64,
     beta: (f64, f64, f64),
 ) -> (Vector2<f64>, Vector2<f64>, Vector2<f64>) {
+    match course(reference, 0.5 * min_speed_m_s) {
+        Some((chi, chi_dot, chi_ddot)) => cg_shift_along(
+            reference,
+            delta_m,
+            min_speed_m_s,
+            (chi - beta.0, chi_dot - beta.1, chi_ddot - beta.2),
+        ),
+        None => (Vector2::zeros(), Vector2::zeros(), Vector2::zeros()),
+    }
+}
+
+/// Course chi = atan2(pd_dot) of the reference with chi_dot = (v x a) / s^2
+/// and chi_ddot = (v x j) / s^2 - 2 (v x a)(v.a) / s^4, rad, rad/s, rad/s^2;
+/// `None` at or below `min_speed_m_s` (or a NaN speed).
+pub fn course(reference: &RefSample, min_speed_m_s: f64) -> Option<(f64, f64, f64)> {
+    let (v, a, j) = (reference.vel_m_s, reference.acc_m_s2, reference.jerk_m_s3);
+    let s2 = v.norm_squared();
+    if s2.is_nan() || s2.sqrt() <= min_speed_m_s {
+        return None;
+    }
+    let cross = |p: &Vector2<f64>, q: &Vector2<f64>| p.x * q.y - p.y * q.x;
+    Some((
+        v.y.atan2(v.x),
+        cross(&v, &a) / s2,
+        cross(&v, &j) / s2 - 2.0 * cross(&v, &a) * v.dot(&a) / (s2 * s2),
+    ))
+}
+
+/// As [`cg_shift`], along a given heading `heading` = (psi, psi_dot,
+/// psi_ddot) (rad, rad/s, rad/s^2) instead of chi - beta.
+pub fn cg_shift_along(
+    reference: &RefSample,
+    delta_m: f64,
+    min_speed_m_s: f64,
+    heading: (f64, f64, f64),
+) -> (Vector2<f64>, Vector2<f64>, Vector2<f64>) {
     let (v, a, j) = (reference.vel_m_s, reference.acc_m_s2, reference.jerk_m_s3);
     let s = v.norm();
     let (s_lo, s_hi) = (0.5 * min_speed_m_s, min_speed_m_s);
@@ -472,15 +631,9 @@ pub fn cg_shift(
             60.0 * x * (1.0 - x) * (1.0 - 2.0 * x) / (width * width),
         )
     };
-    let cross = |p: &Vector2<f64>, q: &Vector2<f64>| p.x * q.y - p.y * q.x;
-    let s2 = s * s;
     let s_dot = v.dot(&a) / s;
     let s_ddot = (a.dot(&a) + v.dot(&j) - s_dot * s_dot) / s;
-    let chi_dot = cross(&v, &a) / s2;
-    let chi_ddot = cross(&v, &j) / s2 - 2.0 * cross(&v, &a) * v.dot(&a) / (s2 * s2);
-    let psi = v.y.atan2(v.x) - beta.0;
-    let psi_dot = chi_dot - beta.1;
-    let psi_ddot = chi_ddot - beta.2;
+    let (psi, psi_dot, psi_ddot) = heading;
     let h = Vector2::new(psi.cos(), psi.sin());
     let hp = Vector2::new(-psi.sin(), psi.cos());
     let g = delta_m * w * h;
@@ -721,6 +874,80 @@ mod tests {
             c_full <= 3.0 * l_full,
             "sideslip model: CG RMS {c_full} m vs look-ahead {l_full} m"
         );
+    }
+
+    /// Steps the controller along the paper's bow (frequency scale `fs`) at
+    /// 50 Hz from rest at the origin and returns, per step, the shift heading
+    /// state and the raw heading chi - beta.
+    fn shift_headings(gains: IdaPbcGains, fs: f64) -> Vec<(ShiftHeading, (f64, f64, f64))> {
+        let mut c = IdaPbcController::new(gains, VesselParams::default()).unwrap();
+        (0..3000)
+            .filter_map(|k| {
+                let input = ControlInput {
+                    state: VesselState::default(),
+                    reference: bow(k as f64 * 0.02, fs),
+                    disturbance_n: Vector3::zeros(),
+                };
+                c.step(&input, 0.02);
+                let raw = c.raw_heading(&input.reference, 0.0)?;
+                Some((c.shift_heading()?, raw))
+            })
+            .collect()
+    }
+
+    #[test]
+    fn shift_heading_is_the_raw_heading_where_feasible() {
+        // Half-frequency bow in still water: the hull on the reference needs
+        // at most 58 N m (< 0.9 x 73.6 N m), so the limit never acts and the
+        // filter, started on the raw heading with its rate and acceleration
+        // fed forward, reproduces it up to the 50 Hz integration error.
+        let g = IdaPbcGains {
+            cg_comp_yaw_frac: 0.9,
+            ..IdaPbcGains::default()
+        };
+        let rows = shift_headings(g, 0.5);
+        assert!(rows.len() > 2900);
+        let worst = rows
+            .iter()
+            .map(|(h, raw)| wrap_pi(h.psi_rad - raw.0).abs())
+            .fold(0.0, f64::max);
+        // The acceleration fed forward is held over each step, so it lags the
+        // raw one by about Ts/2: an acceleration error Ts |psi'''| / 2, which
+        // the critically damped filter turns into a heading error
+        // Ts |psi'''| / (2 w^2) (w = 4 rad/s). psi''' by differencing the raw
+        // acceleration; bound: twice that estimate.
+        let jerk = rows
+            .windows(2)
+            .map(|w| ((w[1].1).2 - (w[0].1).2).abs() / 0.02)
+            .fold(0.0, f64::max);
+        let bw = g.cg_comp_heading_bw_rad_s;
+        let bound = 2.0 * 0.02 * jerk / (2.0 * bw * bw);
+        eprintln!(
+            "feasible bow: largest |psi_s - (chi - beta)| {worst:.2e} rad, max heading jerk {jerk:.2} rad/s^3, bound {bound:.2e} rad"
+        );
+        assert!(worst <= bound, "{worst} rad > {bound} rad");
+    }
+
+    #[test]
+    fn shift_heading_respects_the_yaw_budget_where_infeasible() {
+        // The paper's full-speed bow asks far more turn than 0.5 x 73.6 N m
+        // gives: the filter's acceleration stays inside the budget, and it
+        // lags the raw heading (the limit acts).
+        let m = VesselParams::default();
+        let g = IdaPbcGains {
+            cg_comp_yaw_frac: 0.5,
+            ..IdaPbcGains::default()
+        };
+        let budget = 0.5 * m.max_yaw_moment_n_m();
+        let rows = shift_headings(g, 1.0);
+        let mut lag = 0.0f64;
+        for (h, raw) in &rows {
+            let moment = m.m33_kg_m2 * h.accel_rad_s2 + m.d33_n_m_s * h.rate_rad_s;
+            assert!(moment.abs() <= budget + 1e-9, "{moment} N m > {budget} N m");
+            lag = lag.max(wrap_pi(h.psi_rad - raw.0).abs());
+        }
+        eprintln!("infeasible bow: largest lag of the shift heading {lag:.3} rad");
+        assert!(lag > 0.05, "the budget never acted: lag {lag} rad");
     }
 
     #[test]
