@@ -292,3 +292,75 @@ async fn rtl_returns_to_home_and_keeps_station_there() {
     );
     assert!(sitl.is_armed(), "RTL does not disarm a boat");
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn interrupted_upload_is_retried_then_dropped_and_the_old_mission_stays() {
+    let mut sitl = Sitl::start(SitlOptions::default())
+        .await
+        .expect("usv sitl starts");
+    let home = sitl.wait_position(60.0).await.expect("a position fix");
+    let old = square(home);
+    sitl.upload_mission(&old)
+        .await
+        .expect("first mission accepted");
+
+    // A new 3-item upload that stops after item 0.
+    let new: Vec<MISSION_ITEM_INT_DATA> = (0..3)
+        .map(|i| waypoint_item(i, home.offset(-10.0 * f64::from(i + 1), 5.0)))
+        .collect();
+    sitl.flush();
+    sitl.send(&MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
+        count: 3,
+        target_system: 1,
+        target_component: 1,
+        mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+        opaque_id: 0,
+    }))
+    .await
+    .expect("send MISSION_COUNT");
+    sitl.wait_message("MISSION_REQUEST_INT 0", 10.0, |r| match &r.msg {
+        MavMessage::MISSION_REQUEST_INT(m) if m.seq == 0 => Some(()),
+        _ => None,
+    })
+    .await
+    .expect("the upload starts with a request for item 0");
+    sitl.send(&MavMessage::MISSION_ITEM_INT(new[0].clone()))
+        .await
+        .expect("send item 0");
+    // Item 1 is never sent: the vehicle re-requests it, then gives up.
+    let mut requests_for_1 = 0u32;
+    let mut ack = None;
+    let _ = sitl
+        .wait_message("the vehicle to give up the upload", 30.0, |r| {
+            match &r.msg {
+                MavMessage::MISSION_REQUEST_INT(m) if m.seq == 1 => {
+                    requests_for_1 += 1;
+                    None
+                }
+                MavMessage::MISSION_ACK(a) => {
+                    ack = Some(a.mavtype);
+                    Some(())
+                }
+                _ => None,
+            }
+        })
+        .await;
+    println!("item 1 requested {requests_for_1} times; final ack {ack:?}");
+    assert!(
+        requests_for_1 >= 2,
+        "a missing item is re-requested (the protocol's retries): {requests_for_1} requests"
+    );
+    sitl.wait_sim(10.0).await.expect("the vehicle stops asking");
+    let back = sitl
+        .download_items(MavMissionType::MAV_MISSION_TYPE_MISSION)
+        .await
+        .expect("download after the interrupted upload");
+    assert_eq!(
+        back.len(),
+        old.len(),
+        "an interrupted upload leaves the previous mission in place"
+    );
+    for (i, (it, p)) in back.iter().zip(&old).enumerate() {
+        assert_eq!((it.x, it.y), p.to_e7(), "item {i} is the old mission's");
+    }
+}
