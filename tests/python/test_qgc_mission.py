@@ -160,3 +160,40 @@ def test_session_tlog_replays_in_pymavlink(qgc):
     assert counts.get("HEARTBEAT", 0) >= 5, "the .tlog holds the vehicle's 1 Hz HEARTBEATs"
     assert counts.get("COMMAND_ACK", 0) >= 1, "the .tlog holds the COMMAND_ACK sent to us"
     assert counts.get("AUTOPILOT_VERSION", 0) >= 1, "the .tlog holds the requested AUTOPILOT_VERSION"
+
+
+def test_closing_the_ground_station_triggers_the_gcs_failsafe(qgc):
+    """With the defaults (FS_GCS_ENABLE 1, FS_ACTION 2 = HOLD, FS_TIMEOUT),
+    a ground station that stops sending heartbeats mid-mission puts the boat
+    in HOLD, with a STATUSTEXT and MAV_STATE_CRITICAL."""
+    gcs, _ = qgc
+    home_msg = gcs.wait_type("HOME_POSITION", 10.0)
+    home = (home_msg.latitude * 1e-7, home_msg.longitude * 1e-7)
+    assert gcs.upload_mission([offset(*home, 200.0, 0.0)]) == mav.MAV_MISSION_ACCEPTED, "mission accepted"
+    fs_action = gcs.get_param("FS_ACTION")
+    fs_timeout = gcs.get_param("FS_TIMEOUT")
+    expected = {1: "RTL", 2: "HOLD", 3: "RTL", 4: "HOLD"}.get(int(round(fs_action)))
+    assert expected is not None, f"the default FS_ACTION {fs_action} takes an action"
+    gcs.wait_prearm(120.0)
+    gcs.m.arducopter_arm()
+    assert gcs.command_ack(mav.MAV_CMD_COMPONENT_ARM_DISARM).result == mav.MAV_RESULT_ACCEPTED, "armed"
+    gcs.m.set_mode("AUTO")
+    assert gcs.command_ack(mav.MAV_CMD_DO_SET_MODE).result == mav.MAV_RESULT_ACCEPTED, "AUTO"
+    gcs.wait_sim(5.0)
+    gcs.heartbeats_on = False
+    text = gcs.wait(
+        "a STATUSTEXT about the GCS",
+        fs_timeout + 15.0,
+        lambda m: m.get_type() == "STATUSTEXT" and m.full_text and "GCS" in m.full_text.upper() and m.full_text,
+    )
+    print(f"after closing the ground station: {text}")
+    gcs.wait_mode(expected, 5.0)
+    assert gcs.m.flightmode == expected, f"pymavlink shows {expected}: {gcs.m.flightmode}"
+    hb = gcs.wait_type("HEARTBEAT", 3.0, lambda m: m.get_srcComponent() == 1)
+    assert hb.system_status == mav.MAV_STATE_CRITICAL, "an active failsafe is MAV_STATE_CRITICAL"
+    gcs.heartbeats_on = True
+    gcs.wait(
+        "the failsafe cleared",
+        10.0,
+        lambda m: m.get_type() == "STATUSTEXT" and m.full_text and "cleared" in m.full_text.lower(),
+    )
