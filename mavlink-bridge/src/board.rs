@@ -1061,6 +1061,22 @@ async fn serve(
         }
     };
     tokio::pin!(reader);
+    // UDP out: the board learns our address from what we send; say hello
+    // at once instead of waiting for the loop's first heartbeat.
+    if let (Writer::Udp { sock, peer }, BoardAddress::UdpOut(_)) = (&writer, &config.address) {
+        let p = *peer.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(p) = p {
+            let header = MavHeader {
+                system_id: u32::from(SYSTEM_ID),
+                component_id: AUTOPILOT_COMPONENT_ID,
+                sequence: *seq,
+            };
+            *seq = seq.wrapping_add(1);
+            let _ = sock
+                .send_to(&encode_frame(header, &autopilot_heartbeat(false)), p)
+                .await;
+        }
+    }
     loop {
         tokio::select! {
             r = &mut reader => {

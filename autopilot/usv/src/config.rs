@@ -111,7 +111,9 @@ pub enum BoardLinkKind {
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SitlConfig {
-    /// Home [lat, lon], deg (overridden by `--home`).
+    /// Home [lat, lon], deg: the local origin (`usv sitl`: overridden by
+    /// `--home`, default the Aussenalster, Hamburg; `usv run`: default the
+    /// board's first GNSS fix).
     pub home: Option<[f64; 2]>,
     /// Board link kind.
     pub board_link: BoardLinkKind,

@@ -373,6 +373,8 @@ pub async fn run(
     let mut next_heartbeat_s = f64::NEG_INFINITY;
     let mut last_thrust = [0.0f64; 2];
     let mut last_sent_us: Option<u64> = None;
+    let mut last_heartbeat_armed: Option<bool> = None;
+    let mut was_connected = false;
     // Wall clock without lockstep (`usv run`, real-time SITL): sensor-triggered ticks.
     let sensor_triggered = !simulated && !config.lockstep;
     let mut last_tick_s: Option<f64> = None;
@@ -580,15 +582,20 @@ pub async fn run(
         if st.connected {
             let cl = thrust_to_command(thrust[0], config.thrust_fwd_max_n, config.thrust_rev_max_n);
             let cr = thrust_to_command(thrust[1], config.thrust_fwd_max_n, config.thrust_rev_max_n);
+            // Heartbeat first: in lockstep the board steps as soon as the
+            // command arrives, so the armed bit must already be there. Sent
+            // once a second, and at once when the armed state changes.
+            if t >= next_heartbeat_s || last_heartbeat_armed != Some(armed) || !was_connected {
+                io.board.send_heartbeat(armed);
+                next_heartbeat_s = t + 1.0;
+                last_heartbeat_armed = Some(armed);
+            }
             let stamp = st.time.board_time_us(t);
             io.board
                 .send_motors(stamp, cl, cr, st.last_imu_arrival.take());
             last_sent_us = Some(stamp);
-            if t >= next_heartbeat_s {
-                io.board.send_heartbeat(armed);
-                next_heartbeat_s = t + 1.0;
-            }
         }
+        was_connected = st.connected;
         compute.push(started.elapsed().as_secs_f64());
         if compute.len() > SAMPLES_MAX {
             compute.drain(..SAMPLES_MAX / 2);

@@ -508,3 +508,36 @@ async fn lockstep_speed_under_way() {
         report.compute_s.p99 * 1e6
     );
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn usv_run_takes_its_origin_from_the_first_fix_over_udp() {
+    let world = default_world(5).expect("world");
+    let home = [47.3490, 8.5450];
+    let emu = board_emulator::spawn(EmulatorConfig {
+        thrust_fwd_max_n: world.thrusters.forward_max_n,
+        thrust_rev_max_n: world.thrusters.reverse_max_n,
+        gnss_h_acc_m: 0.02,
+        world,
+        initial: BodyState::default(),
+        home: GeoPoint::new(home[0], home[1], 0.0),
+        loop_rate_hz: 50.0,
+        speedup: Some(10.0),
+        lockstep: false,
+        lockstep_timeout_s: 1.0,
+        transport: EmulatorTransport::Udp {
+            bind: "127.0.0.1:0".parse().unwrap(),
+        },
+        truth: None,
+    })
+    .expect("emulator");
+    let addr = BoardAddress::UdpOut(emu.udp_addr().expect("bound"));
+    let got = tokio::time::timeout(WAIT, first_fix(&addr))
+        .await
+        .expect("a fix arrives over UDP");
+    // RTK noise of a few cm is below 1e-6 deg (11 cm in latitude).
+    assert!(
+        (got[0] - home[0]).abs() < 1e-6 && (got[1] - home[1]).abs() < 1e-6,
+        "{got:?}"
+    );
+    emu.stop();
+}

@@ -650,12 +650,24 @@ async fn run_main(args: &RunArgs) -> Result<(), CliError> {
         .board
         .parse()
         .map_err(|e| CliError::Usage(format!("--board: {e}")))?;
-    let home = cfg.sitl.home.unwrap_or(DEFAULT_HOME);
     let runs_base = PathBuf::from("runs");
     let run_dir = logging::create_run_dir(cfg.log.run_dir.as_deref(), &runs_base)
         .map_err(|e| CliError::Io(e.to_string()))?;
     logging::init_tracing(Some(&run_dir));
     let param_path = param_file_path(&cfg, &run_dir, &runs_base);
+    let home = match cfg.sitl.home {
+        Some(h) => h,
+        None => {
+            println!(
+                "usv run: waiting for the board's first GNSS fix to set the local origin (set `home = [LAT, LON]` under [sitl] in --config to skip)"
+            );
+            let mut stop = shutdown_on_signal();
+            tokio::select! {
+                h = first_fix(&board_addr) => h,
+                _ = stop.wait_for(|&s| s) => return Ok(()),
+            }
+        }
+    };
     let home_geo = GeoPoint::new(home[0], home[1], 0.0);
     let (vehicle, params_now) = build_vehicle(home_geo, &cfg, &param_path)?;
     let pcfg = pipeline_config(&cfg, &vehicle)?;
@@ -721,6 +733,32 @@ async fn run_main(args: &RunArgs) -> Result<(), CliError> {
     report_timing(&run_dir, &report, &board);
     drop(gcs);
     Ok(())
+}
+
+/// Latitude and longitude of the first GNSS fix the board reports (the local
+/// origin of `usv run` when no home is configured).
+async fn first_fix(addr: &BoardAddress) -> [f64; 2] {
+    let (link, mut events) = BoardLink::spawn(BoardLinkConfig::new(
+        addr.clone(),
+        HomePoint {
+            lat_deg: 0.0,
+            lon_deg: 0.0,
+        },
+    ));
+    while let Some(ev) = events.recv().await {
+        if let mavlink_bridge::board::BoardEvent::Gnss(g) = ev
+            && g.fix != mavlink_bridge::board::GnssFix::None
+        {
+            tracing::info!(
+                lat_deg = g.lat_deg,
+                lon_deg = g.lon_deg,
+                "local origin from the first GNSS fix"
+            );
+            return [g.lat_deg, g.lon_deg];
+        }
+    }
+    drop(link);
+    std::future::pending().await
 }
 
 /// Starts the REST API and dashboard (web-api) on the same vehicle handle the
