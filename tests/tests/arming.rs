@@ -436,3 +436,33 @@ async fn param_set_does_not_reset_the_estimator_or_block_arming() {
         r.texts
     );
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn gain_change_does_not_restart_the_estimator_or_block_arming() {
+    // Tuning from a ground station: change a controller gain, arm at once.
+    let mut sitl = Sitl::start(SitlOptions::default())
+        .await
+        .expect("usv sitl starts");
+    sitl.wait_prearm_ok(READY_TIMEOUT_S)
+        .await
+        .expect("pre-arm ok");
+    sitl.wait_sim(2.0).await.expect("settled");
+    let kd = sitl.get_param("IDA_KD1").await.expect("IDA_KD1");
+    let before = sitl.statustexts().len();
+    sitl.set_param_ok("IDA_KD1", kd * 1.1)
+        .await
+        .expect("a 10 % larger IDA_KD1 is valid");
+    sitl.wait_sim(1.0).await.expect("1 s");
+    let texts: Vec<String> = sitl.statustexts()[before..].to_vec();
+    assert!(
+        !texts.iter().any(|t| t.to_lowercase().contains("failsafe")),
+        "a gain change raises no failsafe (the estimator keeps running): {texts:?}"
+    );
+    let r = sitl.try_arm(false).await.expect("arm answered");
+    assert!(
+        r.accepted(),
+        "arming right after a gain change is accepted: {:?} {:?}",
+        r.result,
+        r.texts
+    );
+}

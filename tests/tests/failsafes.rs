@@ -23,7 +23,7 @@ async fn underway(sitl: &mut Sitl, north_m: f64) -> LatLon {
     sitl.upload_mission(&[home.offset(north_m, 0.0)])
         .await
         .expect("mission accepted");
-    // PARAM_SET currently restarts the estimator while disarmed (reported);
+    // A controller-gain PARAM_SET restarts the estimator while disarmed (reported);
     // wait until the pre-arm checks pass again, as a ground station user would.
     sitl.wait_prearm_ok(60.0)
         .await
