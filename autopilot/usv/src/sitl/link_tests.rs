@@ -365,10 +365,23 @@ async fn run_session(dir: &Path, speedup: Option<f64>, until_s: f64) -> (Vec<Str
     tokio::time::timeout(Duration::from_secs(120), clock.sleep_until(until_s))
         .await
         .expect("simulated time advanced");
+    let board = s.board.clone();
     let report = s.stop().await.expect("stopped");
+    let lat: Vec<f64> = board
+        .stats()
+        .latencies_ns()
+        .iter()
+        .map(|&n| n as f64 * 1e-9)
+        .collect();
+    LAST_LATENCY.with(|l| *l.borrow_mut() = Summary::of(&lat));
     let csv = std::fs::read_to_string(dir.join("truth.csv")).expect("truth.csv");
     let rows: Vec<String> = csv.lines().map(str::to_string).collect();
     (rows, report)
+}
+
+thread_local! {
+    /// Sensor-to-command latency of the last [`run_session`] (for the measurement test).
+    static LAST_LATENCY: std::cell::RefCell<Summary> = std::cell::RefCell::new(Summary::default());
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -497,6 +510,14 @@ async fn lockstep_speed_under_way() {
         .split(',')
         .map(|x| x.parse().unwrap())
         .collect();
+    let lat = LAST_LATENCY.with(|l| *l.borrow());
+    eprintln!(
+        "sensor frame -> motor command latency: median {:.1} us, p99 {:.1} us, max {:.1} us ({} samples)",
+        lat.median * 1e6,
+        lat.p99 * 1e6,
+        lat.max * 1e6,
+        lat.n
+    );
     eprintln!(
         "lockstep: {:.1} s simulated in {wall_s:.2} s wall = {:.0}x (loop's own figure {:.0}x); final position {:.1} N {:.1} E; tick compute median {:.1} us p99 {:.1} us",
         last[0],
