@@ -81,6 +81,10 @@ impl LosPidGains {
     /// at its edge (pos_p 4, spd_p 500, hdg_p 4, rat_p 250: 0.032 m) by gains
     /// that amplify GNSS noise; for a fair comparison on a noisy scenario,
     /// re-run the grid there. Feed-forwards are the hull's d11, m11, d33.
+    /// The `bow` scenario (noise, current) carries its own re-tuned set
+    /// (CG RMS 0.107 m there against 0.32 m with these), documented in
+    /// `autopilot/usv/scenarios/bow.toml`; it is not used as the default
+    /// because it is worse on `harbor` (0.42 m against 0.39 m).
     pub const DEFAULT: Self = Self {
         pos_p: 2.0,
         speed_max_m_s: 3.0,
