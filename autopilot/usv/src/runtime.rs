@@ -20,7 +20,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
-use autopilot::nav::{GnssSample, ImuSample};
+use autopilot::nav::{Estimator, GnssSample, ImuSample};
 use autopilot::pipeline::{Pipeline, PipelineConfig, PipelineError, StateSource, TickOutput};
 use autopilot::vehicle::{NavStatus, Observation, VehicleHandle};
 use mavlink_bridge::board::{BoardEvent, BoardLink, GnssReading, ImuReading, thrust_to_command};
@@ -217,6 +217,9 @@ impl BoardTime {
 }
 
 struct State {
+    /// The state estimator, owned by the loop (not the pipeline) so that a
+    /// gain change, which rebuilds the pipeline, never restarts it.
+    nav: Estimator,
     pipeline: Pipeline,
     pipeline_config: PipelineConfig,
     connected: bool,
@@ -242,13 +245,14 @@ impl State {
                 self.marker_us = None;
                 self.board_rx_s = None;
                 self.last_imu_arrival = None;
+                self.nav.reset();
                 self.reset_pipeline();
             }
             BoardEvent::Imu(r, at) => {
                 self.heard(r.time_usec, now_s);
                 self.last_imu_arrival = Some(at);
                 if let Some(s) = self.imu_sample(&r)
-                    && let Err(e) = self.pipeline.on_imu(&s)
+                    && let Err(e) = self.nav.predict_imu(&s)
                 {
                     self.nav_error("IMU", &e);
                 }
@@ -256,7 +260,7 @@ impl State {
             BoardEvent::Gnss(g) => {
                 self.heard(g.time_usec, now_s);
                 if let Some(s) = self.gnss_sample(&g)
-                    && let Err(e) = self.pipeline.on_gnss(&s)
+                    && let Err(e) = self.nav.update_gnss(&s)
                 {
                     self.nav_error("GNSS", &e);
                 }
@@ -332,9 +336,9 @@ fn control_params_differ(a: &autopilot::params::Params, b: &autopilot::params::P
         || a.los_pid != b.los_pid
 }
 
-fn vehicle_health(p: &Pipeline, t_s: f64) -> (NavStatus, bool, Option<autopilot::VesselState>) {
-    let h = p.nav_health(t_s);
-    let est = p.estimator().estimate(t_s);
+fn vehicle_health(nav: &Estimator, t_s: f64) -> (NavStatus, bool, Option<autopilot::VesselState>) {
+    let h = nav.health(t_s);
+    let est = nav.estimate(t_s);
     (
         NavStatus::from_nav(h, est.as_ref()),
         h.is_ok(),
@@ -354,6 +358,7 @@ pub async fn run(
     pipeline_config.validate()?;
     let dt = 1.0 / config.rate_hz;
     let mut st = State {
+        nav: Estimator::new(pipeline_config.nav.clone()).map_err(PipelineError::from)?,
         pipeline: Pipeline::new(pipeline_config.clone())?,
         pipeline_config,
         connected: false,
@@ -501,7 +506,7 @@ pub async fn run(
         let board_alive = st.connected
             && !st.board_fault
             && st.board_rx_s.is_some_and(|r| t - r <= board_timeout_s);
-        let (nav, nav_ok, estimate) = vehicle_health(&st.pipeline, t);
+        let (nav, nav_ok, estimate) = vehicle_health(&st.nav, t);
         let collision = match &io.collisions {
             Some(c) => {
                 let n = c.load(Ordering::Relaxed);
@@ -532,11 +537,10 @@ pub async fn run(
                 changed.then(|| v.params().clone()),
             )
         });
-        // New gains rebuild the pipeline, which also restarts the estimator:
-        // done only while disarmed (a running mission keeps its gains).
-        if let Some(mut p) = params_changed
-            && !armed
-        {
+        // New gains rebuild the pipeline (controller, observer, allocator):
+        // applied at once, armed or not. The estimator is the loop's and
+        // keeps running; the disturbance observer restarts from zero.
+        if let Some(mut p) = params_changed {
             if p.loop_rate_hz != config.rate_hz {
                 tracing::warn!(
                     asked = p.loop_rate_hz,
@@ -569,9 +573,13 @@ pub async fn run(
         } else {
             None
         };
-        let out = st
-            .pipeline
-            .tick(t, tick_dt, StateSource::Estimator, reference);
+        // The loop's estimator gives the state; the pipeline's own stays
+        // empty, so without a healthy estimate it goes neutral by itself.
+        let source = match estimate {
+            Some(s) if nav_ok => StateSource::Exact(s),
+            _ => StateSource::Estimator,
+        };
+        let out = st.pipeline.tick(t, tick_dt, source, reference);
         let thrust = if out.neutral || reference.is_none() {
             [0.0, 0.0]
         } else {

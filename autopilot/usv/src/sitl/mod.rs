@@ -155,27 +155,45 @@ fn build_vehicle(
     Ok((VehicleHandle::new(v), list))
 }
 
-/// Saves the parameters whenever they change (checked once a second, wall time).
+/// Saves the parameters whenever they change (checked once a second, wall
+/// time), and once more when the session stops.
+struct ParamSaver {
+    stop: watch::Sender<bool>,
+    task: tokio::task::JoinHandle<()>,
+    vehicle: VehicleHandle,
+    path: PathBuf,
+}
+
+fn param_snapshot(vehicle: &VehicleHandle) -> BTreeMap<String, f32> {
+    vehicle
+        .with(|v| v.param_list())
+        .into_iter()
+        .map(|(k, x)| (k.to_string(), x))
+        .collect()
+}
+
 fn spawn_param_saver(
     vehicle: VehicleHandle,
     path: PathBuf,
     mut last: BTreeMap<String, f32>,
-) -> tokio::task::JoinHandle<()> {
-    tokio::spawn(async move {
+) -> ParamSaver {
+    let (stop, mut stop_rx) = watch::channel(false);
+    let (v, p) = (vehicle.clone(), path.clone());
+    let task = tokio::spawn(async move {
         let mut every = tokio::time::interval(Duration::from_secs(1));
         every.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
         loop {
-            every.tick().await;
-            let now: BTreeMap<String, f32> = vehicle
-                .with(|v| v.param_list())
-                .into_iter()
-                .map(|(k, x)| (k.to_string(), x))
-                .collect();
+            // A save in progress always completes: the stop is only seen between saves.
+            tokio::select! {
+                _ = every.tick() => {}
+                _ = stop_rx.wait_for(|&s| s) => return,
+            }
+            let now = param_snapshot(&v);
             if now != last {
-                let (p, t) = (path.clone(), now.clone());
-                match tokio::task::spawn_blocking(move || param_file::save(&p, &t)).await {
+                let (p2, t) = (p.clone(), now.clone());
+                match tokio::task::spawn_blocking(move || param_file::save(&p2, &t)).await {
                     Ok(Ok(())) => {
-                        tracing::info!(file = %path.display(), "parameters saved");
+                        tracing::info!(file = %p.display(), "parameters saved");
                         last = now;
                     }
                     Ok(Err(e)) => {
@@ -185,7 +203,24 @@ fn spawn_param_saver(
                 }
             }
         }
-    })
+    });
+    ParamSaver {
+        stop,
+        task,
+        vehicle,
+        path,
+    }
+}
+
+impl ParamSaver {
+    /// Stops the periodic saver after its current save, then saves the final values.
+    async fn finish(self) {
+        let _ = self.stop.send(true);
+        let _ = self.task.await;
+        if let Err(e) = param_file::save(&self.path, &param_snapshot(&self.vehicle)) {
+            tracing::error!(error = %e, "saving parameters failed");
+        }
+    }
 }
 
 fn endpoints(cli: &[String], cfg: &UsvConfig) -> Vec<String> {
@@ -246,45 +281,85 @@ fn loop_config(cfg: &PipelineConfig, lockstep: bool) -> LoopConfig {
     }
 }
 
+/// Installs the SIGINT and SIGTERM handlers at once (call it first, so an
+/// early signal is a clean stop, not a kill) and returns a receiver that
+/// turns true on either.
 fn shutdown_on_signal() -> watch::Receiver<bool> {
     let (tx, rx) = watch::channel(false);
-    tokio::spawn(async move {
-        let term = async {
-            #[cfg(unix)]
-            {
-                if let Ok(mut s) =
-                    tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
-                {
-                    s.recv().await;
-                    return;
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{SignalKind, signal};
+        let int = signal(SignalKind::interrupt()).ok();
+        let term = signal(SignalKind::terminate()).ok();
+        tokio::spawn(async move {
+            let (mut int, mut term) = (int, term);
+            let int_f = async {
+                match int.as_mut() {
+                    Some(s) => {
+                        s.recv().await;
+                    }
+                    None => std::future::pending::<()>().await,
                 }
+            };
+            let term_f = async {
+                match term.as_mut() {
+                    Some(s) => {
+                        s.recv().await;
+                    }
+                    None => std::future::pending::<()>().await,
+                }
+            };
+            tokio::select! {
+                _ = int_f => {}
+                _ = term_f => {}
             }
-            std::future::pending::<()>().await
-        };
-        tokio::select! {
-            _ = tokio::signal::ctrl_c() => {}
-            _ = term => {}
-        }
-        tracing::info!("shutting down");
+            tracing::info!("shutting down");
+            let _ = tx.send(true);
+        });
+    }
+    #[cfg(not(unix))]
+    tokio::spawn(async move {
+        let _ = tokio::signal::ctrl_c().await;
         let _ = tx.send(true);
     });
     rx
 }
 
+/// SIGUSR1 / SIGUSR2 streams, installed at once (before the session starts)
+/// so an early signal is never the default action (termination).
+#[cfg(unix)]
+type BoardSignals = Option<(tokio::signal::unix::Signal, tokio::signal::unix::Signal)>;
+#[cfg(not(unix))]
+type BoardSignals = Option<()>;
+
+fn board_signals() -> BoardSignals {
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{SignalKind, signal};
+        match (
+            signal(SignalKind::user_defined1()),
+            signal(SignalKind::user_defined2()),
+        ) {
+            (Ok(a), Ok(b)) => Some((a, b)),
+            _ => {
+                tracing::warn!(
+                    "cannot install SIGUSR1/SIGUSR2 handlers; board unplug and garbage hooks off"
+                );
+                None
+            }
+        }
+    }
+    #[cfg(not(unix))]
+    None
+}
+
 /// SITL test hooks for outside harnesses: SIGUSR1 toggles the emulated board's
 /// USB plug (unplug, then replug on the next signal); SIGUSR2 writes a burst of
 /// garbage (random bytes, CRC-broken, truncated, MAVLink 1, unknown id) onto the board link.
-fn spawn_board_signals(emu: board_emulator::EmulatorHandle) {
+fn spawn_board_signals(emu: board_emulator::EmulatorHandle, signals: BoardSignals) {
     #[cfg(unix)]
     tokio::spawn(async move {
-        use tokio::signal::unix::{SignalKind, signal};
-        let (Ok(mut usr1), Ok(mut usr2)) = (
-            signal(SignalKind::user_defined1()),
-            signal(SignalKind::user_defined2()),
-        ) else {
-            tracing::warn!(
-                "cannot install SIGUSR1/SIGUSR2 handlers; board unplug and garbage hooks off"
-            );
+        let Some((mut usr1, mut usr2)) = signals else {
             return;
         };
         let mut bursts = 0u64;
@@ -307,6 +382,8 @@ fn spawn_board_signals(emu: board_emulator::EmulatorHandle) {
             }
         }
     });
+    #[cfg(not(unix))]
+    let _ = (emu, signals);
 }
 
 /// Prints the timing figures and writes `timing.json` into the run folder.
@@ -369,7 +446,8 @@ pub struct SitlOptions {
 
 /// A running SITL session.
 pub struct SitlSession {
-    /// The vehicle shared with the front ends.
+    /// The vehicle shared with the front ends (tests and scripted scenarios reach it here).
+    #[cfg_attr(not(test), allow(dead_code))]
     pub vehicle: VehicleHandle,
     /// The board emulator (clock, truth, unplug/replug).
     pub emulator: board_emulator::EmulatorHandle,
@@ -386,8 +464,7 @@ pub struct SitlSession {
     shutdown: watch::Sender<bool>,
     main_loop: tokio::task::JoinHandle<Result<LoopReport, runtime::RuntimeError>>,
     truth_task: tokio::task::JoinHandle<()>,
-    saver: tokio::task::JoinHandle<()>,
-    param_path: PathBuf,
+    saver: ParamSaver,
 }
 
 /// Builds and starts every part of a SITL session; `hook` runs at the start
@@ -539,7 +616,6 @@ pub async fn start_sitl(
         main_loop,
         truth_task,
         saver,
-        param_path: opts.param_path,
     })
 }
 
@@ -552,16 +628,7 @@ impl SitlSession {
             Err(e) => return Err(CliError::Run(format!("autopilot loop task: {e}"))),
         };
         self.emulator.stop();
-        self.saver.abort();
-        let now: BTreeMap<String, f32> = self
-            .vehicle
-            .with(|v| v.param_list())
-            .into_iter()
-            .map(|(k, x)| (k.to_string(), x))
-            .collect();
-        if let Err(e) = param_file::save(&self.param_path, &now) {
-            tracing::error!(error = %e, "saving parameters failed");
-        }
+        self.saver.finish().await;
         let _ = tokio::time::timeout(Duration::from_secs(2), self.truth_task).await;
         self.gcs.abort();
         Ok(report)
@@ -569,6 +636,8 @@ impl SitlSession {
 }
 
 async fn sitl_main(args: &SitlArgs) -> Result<(), CliError> {
+    let mut stop = shutdown_on_signal();
+    let signals = board_signals();
     let cfg = UsvConfig::load(args.config.as_deref()).map_err(cfg_err)?;
     let speedup = parse_speedup(args.speedup)?;
     let http = parse_http(
@@ -628,8 +697,7 @@ async fn sitl_main(args: &SitlArgs) -> Result<(), CliError> {
         param_path.display()
     );
 
-    spawn_board_signals(session.emulator.clone());
-    let mut stop = shutdown_on_signal();
+    spawn_board_signals(session.emulator.clone(), signals);
     let _ = stop.wait_for(|&s| s).await;
     let board = session.board.clone();
     let report = session.stop().await?;
@@ -638,6 +706,7 @@ async fn sitl_main(args: &SitlArgs) -> Result<(), CliError> {
 }
 
 async fn run_main(args: &RunArgs) -> Result<(), CliError> {
+    let stop = shutdown_on_signal();
     let cfg = UsvConfig::load(args.config.as_deref()).map_err(cfg_err)?;
     let http = parse_http(
         cfg.links
@@ -661,7 +730,7 @@ async fn run_main(args: &RunArgs) -> Result<(), CliError> {
             println!(
                 "usv run: waiting for the board's first GNSS fix to set the local origin (set `home = [LAT, LON]` under [sitl] in --config to skip)"
             );
-            let mut stop = shutdown_on_signal();
+            let mut stop = stop.clone();
             tokio::select! {
                 h = first_fix(&board_addr) => h,
                 _ = stop.wait_for(|&s| s) => return Ok(()),
@@ -704,7 +773,7 @@ async fn run_main(args: &RunArgs) -> Result<(), CliError> {
         run_dir.display(),
         param_path.display()
     );
-    let shutdown = shutdown_on_signal();
+    let shutdown = stop;
     let report = runtime::run(
         lcfg,
         pcfg,
@@ -721,15 +790,7 @@ async fn run_main(args: &RunArgs) -> Result<(), CliError> {
     )
     .await
     .map_err(|e| CliError::Run(e.to_string()))?;
-    saver.abort();
-    let now: BTreeMap<String, f32> = vehicle
-        .with(|v| v.param_list())
-        .into_iter()
-        .map(|(k, x)| (k.to_string(), x))
-        .collect();
-    if let Err(e) = param_file::save(&param_path, &now) {
-        tracing::error!(error = %e, "saving parameters failed");
-    }
+    saver.finish().await;
     report_timing(&run_dir, &report, &board);
     drop(gcs);
     Ok(())
