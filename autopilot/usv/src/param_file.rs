@@ -95,6 +95,9 @@ pub fn format(params: &BTreeMap<String, f32>) -> String {
 
 /// Writes the table atomically (temp file + fsync + rename + fsync of the folder).
 pub fn save(path: &Path, params: &BTreeMap<String, f32>) -> Result<(), ParamFileError> {
+    // One writer at a time in this process: saves share the temp file name.
+    static SAVING: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _one = SAVING.lock().unwrap_or_else(|e| e.into_inner());
     let err = |source| ParamFileError::Io {
         path: path.to_path_buf(),
         source,
