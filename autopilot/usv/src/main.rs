@@ -1,1 +1,101 @@
-fn main() {}
+//! `usv`: the autopilot service and its simulators.
+//!
+//! One binary, four subcommands: `run` (real boat, board on a serial port),
+//! `sitl` (rapier2d plant + emulated board + autopilot + ground-station links),
+//! `sim` (headless lockstep batch run with CSV/JSON/SVG output) and `sweep`
+//! (several `sim` runs overlaid, the paper's Figs. 6-7).
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Args, Parser, Subcommand};
+
+mod board_emulator;
+mod clock;
+mod config;
+mod gcs_tlog;
+mod logging;
+mod param_file;
+mod runtime;
+mod sim;
+mod sitl;
+
+/// Command line of the `usv` binary.
+#[derive(Debug, Parser)]
+#[command(name = "usv", version, about = "Energy-based (IDA-PBC) autopilot for under-actuated surface vessels")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Headless lockstep simulation of one scenario; prints a JSON summary.
+    Sim(sim::SimArgs),
+    /// Several simulations of one scenario with one key varied, overlaid in one plot.
+    Sweep(sim::SweepArgs),
+    /// Software in the loop: simulated boat and board, real autopilot and links.
+    Sitl(SitlArgs),
+    /// The autopilot on a real boat: board on a serial port.
+    Run(RunArgs),
+}
+
+/// Flags of `usv sitl` (issue 3: a contract for outside tests).
+#[derive(Debug, Args)]
+pub struct SitlArgs {
+    /// Simulated seconds per wall-clock second (1 = real time).
+    #[arg(long, default_value_t = 1.0)]
+    pub speedup: f64,
+    /// Ground-station endpoint, repeatable: udpout:HOST:PORT, udpin:HOST:PORT, tcpin:HOST:PORT, tcpout:HOST:PORT.
+    #[arg(long = "gcs")]
+    pub gcs: Vec<String>,
+    /// Address of the REST API and dashboard, or `off`.
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    pub http: String,
+    /// Home position as LAT,LON in degrees.
+    #[arg(long)]
+    pub home: Option<String>,
+    /// Shore/obstacle map file (TOML) instead of the embedded one.
+    #[arg(long)]
+    pub map: Option<PathBuf>,
+    /// Seed of the simulated environment and sensors.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Configuration file (TOML): vessel, gains, links.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+}
+
+/// Flags of `usv run` (issue 3: a contract for outside tests).
+#[derive(Debug, Args)]
+pub struct RunArgs {
+    /// Motor/sensor board link, e.g. serial:/dev/ttyUSB0:921600.
+    #[arg(long)]
+    pub board: String,
+    /// Ground-station endpoint, repeatable (see `usv sitl --help`).
+    #[arg(long = "gcs")]
+    pub gcs: Vec<String>,
+    /// Address of the REST API and dashboard, or `off`.
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    pub http: String,
+    /// Configuration file (TOML): vessel, gains, links.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Sim(args) => sim::run_sim(&args),
+        Command::Sweep(args) => sim::run_sweep(&args),
+        Command::Sitl(args) => sitl::run_sitl(&args),
+        Command::Run(args) => sitl::run_real(&args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("usv: {e}");
+            ExitCode::from(e.exit_code())
+        }
+    }
+}
