@@ -94,25 +94,104 @@ impl VesselParams {
     /// Checks every field against its documented range.
     pub fn validate(&self) -> Result<(), ModelError> {
         let checks: [(&'static str, f64, bool, &'static str); 15] = [
-            ("m11_kg", self.m11_kg, pos(self.m11_kg, 1e4), "must be in (0, 10000]"),
-            ("m22_kg", self.m22_kg, pos(self.m22_kg, 1e4), "must be in (0, 10000]"),
-            ("m33_kg_m2", self.m33_kg_m2, pos(self.m33_kg_m2, 1e4), "must be in (0, 10000]"),
-            ("d11_n_s_m", self.d11_n_s_m, nonneg(self.d11_n_s_m, 1e4), "must be in [0, 10000]"),
-            ("d22_n_s_m", self.d22_n_s_m, nonneg(self.d22_n_s_m, 1e4), "must be in [0, 10000]"),
-            ("d33_n_m_s", self.d33_n_m_s, nonneg(self.d33_n_m_s, 1e4), "must be in [0, 10000]"),
-            ("d11q_n_s2_m2", self.d11q_n_s2_m2, nonneg(self.d11q_n_s2_m2, 1e4), "must be in [0, 10000]"),
-            ("d22q_n_s2_m2", self.d22q_n_s2_m2, nonneg(self.d22q_n_s2_m2, 1e4), "must be in [0, 10000]"),
-            ("d33q_n_m_s2", self.d33q_n_m_s2, nonneg(self.d33q_n_m_s2, 1e4), "must be in [0, 10000]"),
-            ("thruster_spacing_m", self.thruster_spacing_m, pos(self.thruster_spacing_m, 20.0), "must be in (0, 20]"),
-            ("thrust_fwd_max_n", self.thrust_fwd_max_n, pos(self.thrust_fwd_max_n, 1e5), "must be in (0, 100000]"),
-            ("thrust_rev_max_n", self.thrust_rev_max_n, nonneg(self.thrust_rev_max_n, 1e5), "must be in [0, 100000]"),
-            ("thruster_tau_s", self.thruster_tau_s, nonneg(self.thruster_tau_s, 5.0), "must be in [0, 5]"),
-            ("length_m", self.length_m, pos(self.length_m, 100.0), "must be in (0, 100]"),
-            ("beam_m", self.beam_m, pos(self.beam_m, 50.0), "must be in (0, 50]"),
+            (
+                "m11_kg",
+                self.m11_kg,
+                pos(self.m11_kg, 1e4),
+                "must be in (0, 10000]",
+            ),
+            (
+                "m22_kg",
+                self.m22_kg,
+                pos(self.m22_kg, 1e4),
+                "must be in (0, 10000]",
+            ),
+            (
+                "m33_kg_m2",
+                self.m33_kg_m2,
+                pos(self.m33_kg_m2, 1e4),
+                "must be in (0, 10000]",
+            ),
+            (
+                "d11_n_s_m",
+                self.d11_n_s_m,
+                nonneg(self.d11_n_s_m, 1e4),
+                "must be in [0, 10000]",
+            ),
+            (
+                "d22_n_s_m",
+                self.d22_n_s_m,
+                nonneg(self.d22_n_s_m, 1e4),
+                "must be in [0, 10000]",
+            ),
+            (
+                "d33_n_m_s",
+                self.d33_n_m_s,
+                nonneg(self.d33_n_m_s, 1e4),
+                "must be in [0, 10000]",
+            ),
+            (
+                "d11q_n_s2_m2",
+                self.d11q_n_s2_m2,
+                nonneg(self.d11q_n_s2_m2, 1e4),
+                "must be in [0, 10000]",
+            ),
+            (
+                "d22q_n_s2_m2",
+                self.d22q_n_s2_m2,
+                nonneg(self.d22q_n_s2_m2, 1e4),
+                "must be in [0, 10000]",
+            ),
+            (
+                "d33q_n_m_s2",
+                self.d33q_n_m_s2,
+                nonneg(self.d33q_n_m_s2, 1e4),
+                "must be in [0, 10000]",
+            ),
+            (
+                "thruster_spacing_m",
+                self.thruster_spacing_m,
+                pos(self.thruster_spacing_m, 20.0),
+                "must be in (0, 20]",
+            ),
+            (
+                "thrust_fwd_max_n",
+                self.thrust_fwd_max_n,
+                pos(self.thrust_fwd_max_n, 1e5),
+                "must be in (0, 100000]",
+            ),
+            (
+                "thrust_rev_max_n",
+                self.thrust_rev_max_n,
+                nonneg(self.thrust_rev_max_n, 1e5),
+                "must be in [0, 100000]",
+            ),
+            (
+                "thruster_tau_s",
+                self.thruster_tau_s,
+                nonneg(self.thruster_tau_s, 5.0),
+                "must be in [0, 5]",
+            ),
+            (
+                "length_m",
+                self.length_m,
+                pos(self.length_m, 100.0),
+                "must be in (0, 100]",
+            ),
+            (
+                "beam_m",
+                self.beam_m,
+                pos(self.beam_m, 50.0),
+                "must be in (0, 50]",
+            ),
         ];
         for (field, value, ok, reason) in checks {
             if !ok {
-                return Err(ModelError { field, value, reason });
+                return Err(ModelError {
+                    field,
+                    value,
+                    reason,
+                });
             }
         }
         Ok(())
@@ -125,7 +204,11 @@ impl VesselParams {
 
     /// Momentum p = M nu (eq. 10).
     pub fn momentum(&self, nu: &Vector3<f64>) -> Vector3<f64> {
-        Vector3::new(self.m11_kg * nu.x, self.m22_kg * nu.y, self.m33_kg_m2 * nu.z)
+        Vector3::new(
+            self.m11_kg * nu.x,
+            self.m22_kg * nu.y,
+            self.m33_kg_m2 * nu.z,
+        )
     }
 
     /// Coriolis and centripetal force C(nu) nu = [-m22 v r, m11 u r, (m22 - m11) u v] (eq. 8, NOTES.md).
@@ -220,7 +303,10 @@ mod tests {
 
     #[test]
     fn validate_names_the_bad_field() {
-        let p = VesselParams { m22_kg: -1.0, ..Default::default() };
+        let p = VesselParams {
+            m22_kg: -1.0,
+            ..Default::default()
+        };
         let e = p.validate().unwrap_err();
         assert_eq!(e.field, "m22_kg");
         assert_eq!(e.value, -1.0);
@@ -228,7 +314,10 @@ mod tests {
 
     #[test]
     fn nan_is_rejected() {
-        let p = VesselParams { thruster_tau_s: f64::NAN, ..Default::default() };
+        let p = VesselParams {
+            thruster_tau_s: f64::NAN,
+            ..Default::default()
+        };
         assert_eq!(p.validate().unwrap_err().field, "thruster_tau_s");
     }
 }

@@ -94,6 +94,9 @@ mod tests {
             ..Default::default()
         };
         let v = s.velocity_ne();
-        assert!(v.x.abs() < 1e-12 && (v.y - 2.0).abs() < 1e-12, "heading east moves east: {v}");
+        assert!(
+            v.x.abs() < 1e-12 && (v.y - 2.0).abs() < 1e-12,
+            "heading east moves east: {v}"
+        );
     }
 }

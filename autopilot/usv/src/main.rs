@@ -22,7 +22,11 @@ mod sitl;
 
 /// Command line of the `usv` binary.
 #[derive(Debug, Parser)]
-#[command(name = "usv", version, about = "Energy-based (IDA-PBC) autopilot for under-actuated surface vessels")]
+#[command(
+    name = "usv",
+    version,
+    about = "Energy-based (IDA-PBC) autopilot for under-actuated surface vessels"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
