@@ -194,6 +194,46 @@ impl Pipeline {
         self.nav.health(t_s)
     }
 
+    /// Applies a new parameter set while running: the controller is rebuilt
+    /// with the new gains (its integrators start afresh), while the estimator,
+    /// the thruster model and the disturbance estimate carry on, so a gain
+    /// change from a ground station does not throw away what the observer has
+    /// learnt. The observer restarts only if it is switched on or its alpha
+    /// changes. On error nothing changes.
+    pub fn set_params(&mut self, params: Params) -> Result<(), PipelineError> {
+        let next = PipelineConfig {
+            params,
+            ..self.config.clone()
+        };
+        next.validate()?;
+        let p = &next.params;
+        let controller: Box<dyn Controller> = match p.controller {
+            ControllerKind::IdaPbc => {
+                Box::new(IdaPbcController::new(p.ida_pbc, next.model.clone())?)
+            }
+            ControllerKind::LosPid => Box::new(
+                LosPidController::new(p.los_pid, next.model.clone())?
+                    .with_limits(self.allocator.limits()),
+            ),
+        };
+        let old = &self.config.params.observer;
+        let keep = p.observer.enable && old.enable && old.alpha_per_s() == p.observer.alpha_per_s();
+        let fresh = if p.observer.enable && !keep {
+            Some(DisturbanceObserver::new(
+                p.observer.alpha_per_s(),
+                next.model.clone(),
+            )?)
+        } else {
+            None
+        };
+        if !keep {
+            self.observer = fresh;
+        }
+        self.controller = controller;
+        self.config = next;
+        Ok(())
+    }
+
     /// Clears controller, observer and thruster-model state (on disarm, on a
     /// mode change, after a failsafe), so nothing stale carries over.
     pub fn reset(&mut self) {
@@ -283,5 +323,148 @@ impl Pipeline {
             neutral: true,
             ..Default::default()
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use nalgebra::Vector2;
+
+    use super::*;
+    use crate::control::test_plant::rk4_step;
+
+    fn ideal_config() -> PipelineConfig {
+        let mut params = Params::default();
+        params.observer.alpha_u = 5.0;
+        params.observer.alpha_v = 5.0;
+        params.observer.alpha_r = 5.0;
+        PipelineConfig {
+            ideal_thrusters: true,
+            params,
+            ..Default::default()
+        }
+    }
+
+    fn still_reference() -> RefSample {
+        RefSample {
+            pos_m: Vector2::new(5.0, 0.0),
+            vel_m_s: Vector2::new(0.5, 0.0),
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn no_reference_means_neutral_motors() {
+        let mut p = Pipeline::new(ideal_config()).unwrap();
+        let out = p.tick(0.0, 0.02, StateSource::Exact(VesselState::default()), None);
+        assert!(
+            out.neutral && out.left_n == 0.0 && out.right_n == 0.0,
+            "{out:?}"
+        );
+    }
+
+    #[test]
+    fn estimator_without_samples_means_neutral_motors() {
+        let mut p = Pipeline::new(ideal_config()).unwrap();
+        let out = p.tick(1.0, 0.02, StateSource::Estimator, Some(still_reference()));
+        assert!(
+            out.neutral && out.state.is_none(),
+            "no IMU/GNSS yet must give no thrust: {out:?}"
+        );
+    }
+
+    #[test]
+    fn non_finite_state_means_neutral_motors() {
+        let mut p = Pipeline::new(ideal_config()).unwrap();
+        let s = VesselState {
+            u_m_s: f64::NAN,
+            ..Default::default()
+        };
+        let out = p.tick(0.0, 0.02, StateSource::Exact(s), Some(still_reference()));
+        assert!(out.neutral, "{out:?}");
+    }
+
+    #[test]
+    fn limited_thrusters_are_never_asked_beyond_their_limits() {
+        let mut p = Pipeline::new(PipelineConfig::default()).unwrap();
+        let far = RefSample {
+            pos_m: Vector2::new(100.0, 100.0),
+            vel_m_s: Vector2::new(3.0, 0.0),
+            ..Default::default()
+        };
+        let out = p.tick(
+            0.0,
+            0.02,
+            StateSource::Exact(VesselState::default()),
+            Some(far),
+        );
+        let m = VesselParams::default();
+        assert!(out.saturated);
+        for f in [out.left_n, out.right_n] {
+            assert!(
+                (-m.thrust_rev_max_n - 1e-9..=m.thrust_fwd_max_n + 1e-9).contains(&f),
+                "thrust {f} N"
+            );
+        }
+    }
+
+    /// Closed loop on the nominal RK4 plant with a constant push: the observer
+    /// inside the pipeline learns it (error e^{-alpha t}), and a gain change
+    /// through `set_params` keeps what it learnt.
+    #[test]
+    fn observer_learns_a_constant_force_and_keeps_it_across_a_gain_change() {
+        let config = ideal_config();
+        let model = config.model.clone();
+        let tau_d = Vector3::new(8.0, -5.0, 2.0);
+        let mut p = Pipeline::new(config.clone()).unwrap();
+        let (dt, mut s, mut cmd) = (0.02, VesselState::default(), (0.0, 0.0));
+        let reference = |t: f64| RefSample {
+            pos_m: Vector2::new(0.5 * t, 0.0),
+            vel_m_s: Vector2::new(0.5, 0.0),
+            ..Default::default()
+        };
+        let run = |p: &mut Pipeline,
+                       from: usize,
+                       to: usize,
+                       s: &mut VesselState,
+                       cmd: &mut (f64, f64)| {
+            for k in from..to {
+                let t = k as f64 * dt;
+                let out = p.tick(t, dt, StateSource::Exact(*s), Some(reference(t)));
+                *cmd = (out.left_n, out.right_n);
+                let c = *cmd;
+                *s = rk4_step(&model, s, t, dt, &|_| model.thrust_to_tau(c.0, c.1) + tau_d);
+            }
+        };
+        run(&mut p, 0, 250, &mut s, &mut cmd); // 5 s = 25 time constants of alpha = 5 /s
+        let learnt = p
+            .tick(5.0, dt, StateSource::Exact(s), Some(reference(5.0)))
+            .disturbance_n;
+        assert!(
+            (learnt - tau_d).norm() < 0.05,
+            "observer estimate {learnt} vs true {tau_d}"
+        );
+
+        let mut params = config.params.clone();
+        params.ida_pbc.kd1 = 1.5;
+        params.ida_pbc.kd2 = 1.5;
+        p.set_params(params).unwrap();
+        assert_eq!(p.config().params.ida_pbc.kd1, 1.5);
+        let after = p
+            .tick(5.02, dt, StateSource::Exact(s), Some(reference(5.02)))
+            .disturbance_n;
+        assert!(
+            (after - tau_d).norm() < 0.05,
+            "estimate lost on a gain change: {after}"
+        );
+    }
+
+    #[test]
+    fn refused_params_change_nothing() {
+        let mut p = Pipeline::new(ideal_config()).unwrap();
+        let mut bad = p.config().params.clone();
+        bad.ida_pbc.kd2 = 3.0; // Kd1 != Kd2 is refused (eq. 41 needs equality)
+        assert!(p.set_params(bad).is_err());
+        assert_eq!(p.config().params, ideal_config().params);
     }
 }

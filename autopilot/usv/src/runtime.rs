@@ -537,9 +537,9 @@ pub async fn run(
                 changed.then(|| v.params().clone()),
             )
         });
-        // New gains rebuild the pipeline (controller, observer, allocator):
-        // applied at once, armed or not. The estimator is the loop's and
-        // keeps running; the disturbance observer restarts from zero.
+        // New gains rebuild the controller: applied at once, armed or not.
+        // The estimator and the disturbance estimate keep running
+        // (Pipeline::set_params).
         if let Some(mut p) = params_changed {
             if p.loop_rate_hz != config.rate_hz {
                 tracing::warn!(
@@ -553,10 +553,12 @@ pub async fn run(
                 params: p,
                 ..st.pipeline_config.clone()
             };
-            match next.validate().and_then(|_| Pipeline::new(next.clone())) {
-                Ok(pl) => {
-                    tracing::info!(t_s = t, "parameters changed: control pipeline rebuilt");
-                    st.pipeline = pl;
+            match st.pipeline.set_params(next.params.clone()) {
+                Ok(()) => {
+                    tracing::info!(
+                        t_s = t,
+                        "parameters changed: controller rebuilt, estimates kept"
+                    );
                     st.pipeline_config = next;
                 }
                 Err(e) => {
