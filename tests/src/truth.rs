@@ -20,6 +20,8 @@ pub struct TruthSample {
     pub north_m: f64,
     /// True CG east of the local origin, m.
     pub east_m: f64,
+    /// True speed through the water hypot(u, v), m/s (`None` without u/v columns).
+    pub speed_m_s: Option<f64>,
 }
 
 /// Finds the first file under `dir` (recursively) whose name ends in `suffix`.
@@ -64,15 +66,22 @@ pub fn read_truth_csv(path: &Path) -> Result<Vec<TruthSample>> {
         .ok_or_else(|| anyhow!("no north column in {headers:?}"))?;
     let e = column(&headers, &["east_m", "y_m", "y"])
         .ok_or_else(|| anyhow!("no east column in {headers:?}"))?;
+    let u = column(&headers, &["u_m_s"]);
+    let v = column(&headers, &["v_m_s"]);
     let mut out = Vec::new();
     for rec in rdr.records() {
         let rec = rec?;
         let get = |i: usize| rec.get(i).and_then(|s| s.trim().parse::<f64>().ok());
         if let (Some(t_s), Some(north_m), Some(east_m)) = (get(t), get(n), get(e)) {
+            let speed_m_s = match (u.and_then(get), v.and_then(get)) {
+                (Some(u), Some(v)) => Some(u.hypot(v)),
+                _ => None,
+            };
             out.push(TruthSample {
                 t_s,
                 north_m,
                 east_m,
+                speed_m_s,
             });
         }
     }
@@ -138,6 +147,7 @@ mod tests {
                 t_s: i as f64,
                 north_m: i as f64,
                 east_m: 1.0,
+                speed_m_s: None,
             });
         }
         for i in 0..=10 {
@@ -145,6 +155,7 @@ mod tests {
                 t_s: 11.0 + i as f64,
                 north_m: 9.0,
                 east_m: i as f64,
+                speed_m_s: None,
             });
         }
         let ct = cross_track(&truth, &pts, &[0.0, 10.5], 21.0).expect("samples in range");

@@ -152,6 +152,11 @@ async fn four_waypoint_mission_reaches_every_item_in_order_and_ends_at_the_last(
             .expect("WP_RADIUS readable"),
     );
     let wp_speed = f64::from(sitl.get_param("WP_SPEED").await.expect("WP_SPEED readable"));
+    let speed_max = f64::from(
+        sitl.get_param("SPEED_MAX")
+            .await
+            .expect("SPEED_MAX readable"),
+    );
     sitl.arm()
         .await
         .expect("arming accepted once pre-arm checks pass");
@@ -228,34 +233,39 @@ async fn four_waypoint_mission_reaches_every_item_in_order_and_ends_at_the_last(
     // Cross-track error along the flown legs, from the plant's truth (the
     // process is stopped first so the CSV is flushed).
     sitl.terminate(std::time::Duration::from_secs(10)).await;
-    if let Some(csv) =
-        find_file(&sitl.run_dir(), "truth.csv").or_else(|| find_file(&sitl.run_dir(), ".csv"))
-    {
-        let truth = read_truth_csv(&csv).expect("truth CSV parses");
-        let mut pts = vec![home.ne_to(start)];
-        pts.extend(wps.iter().map(|w| home.ne_to(*w)));
-        let mut starts = vec![t_auto];
-        starts.extend(reached_at.iter().take(wps.len() - 1));
-        match cross_track(&truth, &pts, &starts, reached_at[wps.len() - 1]) {
-            Some(ct) => println!(
-                "cross-track error along the mission: RMS {:.3} m, max {:.3} m over {} truth samples ({} s simulated, {})",
-                ct.rms_m,
-                ct.max_m,
-                ct.samples,
-                t_end - t_auto,
-                csv.display()
-            ),
-            None => println!(
-                "truth CSV {} has no samples in the mission window",
-                csv.display()
-            ),
-        }
-    } else {
-        println!(
-            "no truth CSV in {}: cross-track error not computed",
-            sitl.dir().display()
-        );
-    }
+    let csv = find_file(&sitl.run_dir(), "truth.csv")
+        .expect("the run folder holds the plant's truth.csv");
+    let truth = read_truth_csv(&csv).expect("truth CSV parses");
+    let mut pts = vec![home.ne_to(start)];
+    pts.extend(wps.iter().map(|w| home.ne_to(*w)));
+    let mut starts = vec![t_auto];
+    starts.extend(reached_at.iter().take(wps.len() - 1));
+    let ct = cross_track(&truth, &pts, &starts, reached_at[wps.len() - 1])
+        .expect("truth.csv has samples in the mission window");
+    println!(
+        "cross-track error along the mission: RMS {:.3} m, max {:.3} m over {} truth samples ({:.1} s simulated)",
+        ct.rms_m,
+        ct.max_m,
+        ct.samples,
+        t_end - t_auto
+    );
+    assert!(
+        ct.rms_m <= wp_radius,
+        "the boat tracks its legs: cross-track RMS {:.3} m within the acceptance radius WP_RADIUS {wp_radius} m",
+        ct.rms_m
+    );
+    let max_speed = truth
+        .iter()
+        .filter(|s| s.t_s >= t_auto && s.t_s <= t_end)
+        .filter_map(|s| s.speed_m_s)
+        .fold(0.0, f64::max);
+    println!(
+        "max true speed {max_speed:.3} m/s for WP_SPEED {wp_speed} m/s, SPEED_MAX {speed_max} m/s"
+    );
+    assert!(
+        max_speed <= 1.1 * wp_speed && max_speed <= speed_max,
+        "the reference respects the speed limit and is tracked: max speed {max_speed:.3} m/s, WP_SPEED {wp_speed} (+10 %), SPEED_MAX {speed_max}"
+    );
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
