@@ -23,8 +23,7 @@ async fn underway(sitl: &mut Sitl, north_m: f64) -> LatLon {
     sitl.upload_mission(&[home.offset(north_m, 0.0)])
         .await
         .expect("mission accepted");
-    // A controller-gain PARAM_SET restarts the estimator while disarmed (reported);
-    // wait until the pre-arm checks pass again, as a ground station user would.
+    // Arm only once the pre-arm checks pass, as a ground station user would.
     sitl.wait_prearm_ok(60.0)
         .await
         .expect("pre-arm checks pass before arming");
@@ -128,7 +127,7 @@ async fn gcs_heartbeat_loss_with_fs_gcs_enable_2_continues_the_mission() {
     sitl.upload_mission(&[wp]).await.expect("mission");
     sitl.wait_prearm_ok(60.0)
         .await
-        .expect("pre-arm checks pass again after PARAM_SET");
+        .expect("pre-arm checks pass before arming");
     sitl.arm().await.expect("arm");
     sitl.set_mode(Mode::Auto).await.expect("AUTO");
     sitl.stop_gcs_heartbeats();
@@ -188,7 +187,7 @@ async fn geofence_breach_triggers_fence_action() {
         .expect("mission");
     sitl.wait_prearm_ok(60.0)
         .await
-        .expect("pre-arm checks pass again after PARAM_SET");
+        .expect("pre-arm checks pass before arming");
     sitl.arm()
         .await
         .expect("arming inside the fence is allowed");
@@ -254,7 +253,7 @@ async fn guided_target_outside_the_fence_is_refused() {
         .expect("FENCE_ENABLE = 1");
     sitl.wait_prearm_ok(60.0)
         .await
-        .expect("pre-arm checks pass again after PARAM_SET");
+        .expect("pre-arm checks pass before arming");
     sitl.arm().await.expect("arm");
     sitl.set_mode(Mode::Guided).await.expect("GUIDED");
     let (x, y) = home.offset(60.0, 0.0).to_e7();
