@@ -260,6 +260,11 @@ pub struct IdaPbcController {
     slip: Option<SideslipState>,
     #[serde(default)]
     head: Option<ShiftHeading>,
+    /// Heading the CG shift rests along when the reference stops: the
+    /// shift heading last used under way, or the boat's heading at the
+    /// first tick (CG compensation only).
+    #[serde(default)]
+    rest_heading_rad: Option<f64>,
     #[serde(skip)]
     last: Option<IdaPbcTerms>,
 }
@@ -273,6 +278,7 @@ impl IdaPbcController {
             model,
             slip: None,
             head: None,
+            rest_heading_rad: None,
             last: None,
         })
     }
@@ -425,20 +431,44 @@ impl IdaPbcController {
             (Some(h), true) => Some((h.psi_rad, h.rate_rad_s, h.accel_rad_s2)),
             _ => self.raw_heading(reference, tau2_n),
         };
-        let (g, g_dot, g_ddot) = match heading {
-            Some(hd) => cg_shift_along(
-                reference,
-                self.gains.delta_m,
-                self.gains.cg_comp_min_speed_m_s,
-                hd,
-            ),
-            None => (Vector2::zeros(), Vector2::zeros(), Vector2::zeros()),
-        };
+        let rest = self
+            .rest_heading_rad
+            .map_or(Vector2::zeros(), |p| Vector2::new(p.cos(), p.sin()));
+        let (g, g_dot, g_ddot) = cg_shift_towards(
+            reference,
+            self.gains.delta_m,
+            self.gains.cg_comp_min_speed_m_s,
+            heading,
+            rest,
+        );
         (
             reference.pos_m + g,
             reference.vel_m_s + g_dot,
             reference.acc_m_s2 + g_ddot,
         )
+    }
+
+    /// Remembers the heading the CG shift rests along once the reference
+    /// stops: the shift heading while the reference is at full speed, else
+    /// (never under way yet) the boat's own heading.
+    fn latch_rest_heading(&mut self, input: &ControlInput) {
+        if !self.gains.cg_comp {
+            return;
+        }
+        let moving = input.reference.vel_m_s.norm() >= self.gains.cg_comp_min_speed_m_s;
+        let shift_heading = match (self.head, self.gains.cg_comp_yaw_frac > 0.0) {
+            (Some(h), true) => Some(h.psi_rad),
+            _ => self
+                .raw_heading(&input.reference, input.disturbance_n.y)
+                .map(|h| h.0),
+        };
+        match (moving, shift_heading) {
+            (true, Some(psi)) if psi.is_finite() => self.rest_heading_rad = Some(psi),
+            _ if self.rest_heading_rad.is_none() && input.state.psi_rad.is_finite() => {
+                self.rest_heading_rad = Some(input.state.psi_rad)
+            }
+            _ => {}
+        }
     }
 
     /// The control law; `None` on a non-finite input.
@@ -514,6 +544,7 @@ impl Controller for IdaPbcController {
     fn step(&mut self, input: &ControlInput, dt_s: f64) -> ControlOutput {
         self.advance_sideslip(input, dt_s);
         self.advance_heading(input, dt_s);
+        self.latch_rest_heading(input);
         self.last = self.compute(input);
         match self.last {
             Some(t) => ControlOutput {
@@ -529,6 +560,7 @@ impl Controller for IdaPbcController {
     fn reset(&mut self) {
         self.slip = None;
         self.head = None;
+        self.rest_heading_rad = None;
         self.last = None;
     }
 
@@ -612,12 +644,38 @@ pub fn cg_shift_along(
     min_speed_m_s: f64,
     heading: (f64, f64, f64),
 ) -> (Vector2<f64>, Vector2<f64>, Vector2<f64>) {
+    cg_shift_towards(
+        reference,
+        delta_m,
+        min_speed_m_s,
+        Some(heading),
+        Vector2::zeros(),
+    )
+}
+
+/// As [`cg_shift_along`], but below the fade speed the shift goes to
+/// delta `rest` (a unit vector, or zero) instead of to nothing:
+/// g = delta (w h + (1 - w) rest). With `rest` the heading the boat last
+/// had while under way, a reference that stops (end of a mission, station
+/// keeping) leaves the CG on the point instead of delta behind it.
+/// `heading` None (reference too slow to have a course) gives delta `rest`.
+pub fn cg_shift_towards(
+    reference: &RefSample,
+    delta_m: f64,
+    min_speed_m_s: f64,
+    heading: Option<(f64, f64, f64)>,
+    rest: Vector2<f64>,
+) -> (Vector2<f64>, Vector2<f64>, Vector2<f64>) {
     let (v, a, j) = (reference.vel_m_s, reference.acc_m_s2, reference.jerk_m_s3);
     let s = v.norm();
     let (s_lo, s_hi) = (0.5 * min_speed_m_s, min_speed_m_s);
+    let at_rest = (delta_m * rest, Vector2::zeros(), Vector2::zeros());
     // Also catches a NaN speed.
+    let Some((psi, psi_dot, psi_ddot)) = heading else {
+        return at_rest;
+    };
     if s.is_nan() || s <= s_lo {
-        return (Vector2::zeros(), Vector2::zeros(), Vector2::zeros());
+        return at_rest;
     }
     // Smootherstep w(x) = 6x^5 - 15x^4 + 10x^3 on x = (s - s_lo) / (s_hi - s_lo).
     let width = s_hi - s_lo;
@@ -633,13 +691,12 @@ pub fn cg_shift_along(
     };
     let s_dot = v.dot(&a) / s;
     let s_ddot = (a.dot(&a) + v.dot(&j) - s_dot * s_dot) / s;
-    let (psi, psi_dot, psi_ddot) = heading;
     let h = Vector2::new(psi.cos(), psi.sin());
     let hp = Vector2::new(-psi.sin(), psi.cos());
-    let g = delta_m * w * h;
-    let g_dot = delta_m * (w1 * s_dot * h + w * psi_dot * hp);
+    let g = delta_m * (w * h + (1.0 - w) * rest);
+    let g_dot = delta_m * (w1 * s_dot * (h - rest) + w * psi_dot * hp);
     let g_ddot = delta_m
-        * ((w2 * s_dot * s_dot + w1 * s_ddot - w * psi_dot * psi_dot) * h
+        * ((w2 * s_dot * s_dot + w1 * s_ddot) * (h - rest) - w * psi_dot * psi_dot * h
             + (2.0 * w1 * s_dot * psi_dot + w * psi_ddot) * hp);
     (g, g_dot, g_ddot)
 }
@@ -726,6 +783,54 @@ mod tests {
             disturbance: dist,
         };
         lp.run(paper_start(), duration_s)
+    }
+
+    /// Regression: a reference that stops (end of a mission) used to leave
+    /// the CG delta behind the end point, because the CG shift faded to
+    /// zero with the reference speed. It now rests along the last heading.
+    #[test]
+    fn cg_lands_on_the_end_point_of_a_reference_that_stops() {
+        let model = VesselParams::default();
+        let gains = IdaPbcGains::default();
+        let mut ctrl = IdaPbcController::new(gains, model.clone()).unwrap();
+        // 10 m north at 1 m/s with a smooth (quintic) start and stop, then rest.
+        let reference = |t: f64| {
+            let tau = (t / 12.0).clamp(0.0, 1.0);
+            let (s, sd, sdd, sddd) = (
+                tau.powi(3) * (10.0 - 15.0 * tau + 6.0 * tau * tau),
+                30.0 * tau * tau * (1.0 - tau).powi(2) / 12.0,
+                60.0 * tau * (1.0 - tau) * (1.0 - 2.0 * tau) / 144.0,
+                60.0 * (1.0 - 6.0 * tau + 6.0 * tau * tau) / 1728.0,
+            );
+            let inside = t > 0.0 && t < 12.0;
+            RefSample {
+                pos_m: Vector2::new(10.0 * s, 0.0),
+                vel_m_s: Vector2::new(if inside { 10.0 * sd } else { 0.0 }, 0.0),
+                acc_m_s2: Vector2::new(if inside { 10.0 * sdd } else { 0.0 }, 0.0),
+                jerk_m_s3: Vector2::new(if inside { 10.0 * sddd } else { 0.0 }, 0.0),
+            }
+        };
+        let zero = |_t: f64| Vector3::zeros();
+        let mut lp = Loop {
+            feed: Feed::Interval,
+            model: model.clone(),
+            ctrl: &mut ctrl,
+            observer: None,
+            allocator: Allocator::new(&model),
+            lag: ThrusterLag::new(&model),
+            ctrl_dt_s: 0.02,
+            plant_dt_s: 1e-3,
+            reference: &reference,
+            disturbance: &zero,
+        };
+        let rows = lp.run(VesselState::default(), 40.0);
+        let end = rows.last().unwrap();
+        // A 1 cm bound: the hull is at rest on the point, not delta = 0.5 m short of it.
+        assert!(
+            end.cg_error_m() < 0.01,
+            "CG {} m from the end point",
+            end.cg_error_m()
+        );
     }
 
     #[test]

@@ -125,6 +125,9 @@ fn every_builtin_scenario_runs_with_bounded_sway() {
             "{name}: hit the shore: {s}"
         );
         assert!(f(&s, "max_sway_m_s") < 1.5, "{name}: sway unbounded: {s}");
+        // The bow's floor; these references are slower and within the limits.
+        // Regression: harbor used to end with the CG delta = 0.5 m short of the last waypoint.
+        assert!(f(&s, "rms_cg_error_m") <= 0.20, "{name}: CG RMS: {s}");
     }
 }
 
