@@ -424,10 +424,10 @@ mod tests {
             ..Default::default()
         };
         let run = |p: &mut Pipeline,
-                       from: usize,
-                       to: usize,
-                       s: &mut VesselState,
-                       cmd: &mut (f64, f64)| {
+                   from: usize,
+                   to: usize,
+                   s: &mut VesselState,
+                   cmd: &mut (f64, f64)| {
             for k in from..to {
                 let t = k as f64 * dt;
                 let out = p.tick(t, dt, StateSource::Exact(*s), Some(reference(t)));
