@@ -173,8 +173,15 @@ async fn run(
         stats,
         tlog: tlog.clone(),
     };
-    let mut timer = tokio::time::interval(Duration::from_millis(10));
+    // Service ticks every 10 ms of the session's clock. With a simulated
+    // clock that is simulated time, so heartbeat and stream rates hold in
+    // vehicle time at any --speedup (a wall-clock timer capped every stream
+    // at 100 / speedup Hz of vehicle time).
+    const TICK_S: f64 = 0.01;
+    let simulated = clock.is_simulated();
+    let mut timer = tokio::time::interval(Duration::from_secs_f64(TICK_S));
     timer.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    let mut next_tick_s = clock.now_s() + TICK_S;
     let mut flush = tokio::time::interval(Duration::from_secs(1));
     loop {
         tokio::select! {
@@ -200,9 +207,18 @@ async fn run(
                     }
                 }
             }
-            _ = timer.tick() => {
+            _ = async {
+                if simulated {
+                    clock.sleep_until(next_tick_s).await;
+                } else {
+                    timer.tick().await;
+                }
+            } => {
+                let now = clock.now_s();
+                // Keep the phase; after a stall resume from now.
+                next_tick_s = if next_tick_s + TICK_S > now { next_tick_s + TICK_S } else { now + TICK_S };
                 service.set_link_errors(sender.stats.get().errors());
-                let outs = service.tick(clock.now_s());
+                let outs = service.tick(now);
                 sender.send(outs);
             }
             _ = flush.tick() => {
