@@ -210,14 +210,7 @@ fn set_message_interval_changes_rate_and_minus_one_stops() {
 fn gcs_heartbeat_loss_triggers_failsafe_statustext() {
     let v = vehicle();
     let mut s = Service::new(v.clone(), ServiceConfig::default(), 0.0);
-    let hb = frame(&MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-        custom_mode: 0,
-        mavtype: MavType::MAV_TYPE_GCS,
-        autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
-        base_mode: MavModeFlag::empty(),
-        system_status: MavState::MAV_STATE_ACTIVE,
-        mavlink_version: 3,
-    }));
+    let hb = frame(&gcs_heartbeat_msg());
     s.handle_frame(0.0, PEER, &hb);
     v.lock().arm(0.0, false).unwrap();
     let timeout = f64::from(v.lock().param_get("FS_TIMEOUT").unwrap());

@@ -30,7 +30,7 @@ use serde::Serialize;
 use crate::codec::RawFrame;
 use crate::link::PeerId;
 
-pub use server::{Clock, GcsConfig, GcsServer};
+pub use server::{Clock, Direction, FrameTap, GcsConfig, GcsServer, SleepUntil};
 pub use telemetry::default_intervals;
 
 /// Our MAVLink system id.

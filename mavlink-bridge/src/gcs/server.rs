@@ -1,32 +1,55 @@
 //! The tokio task that runs [`Service`] over the ground-station links.
 
 use std::collections::BTreeMap;
+use std::future::Future;
 use std::net::SocketAddr;
+use std::pin::Pin;
 use std::sync::Arc;
 use std::time::Duration;
 
 use autopilot::vehicle::VehicleHandle;
+use mavlink::MavlinkVersion;
+use mavlink::dialects::common::MavMessage;
 use tokio::sync::mpsc;
 use tokio::task::JoinHandle;
 
 use super::{COMPONENT_ID, Dest, Out, Payload, SYSTEM_ID, Service, ServiceConfig, ServiceStats};
 use crate::BridgeError;
-use crate::codec::{LinkStats, encode_v2, encode_v2_raw};
+use crate::codec::{LinkStats, RawFrame, encode_v2, encode_v2_raw};
 use crate::link::{self, Endpoint, LinkCtx, LinkEvent, PeerIds, PeerTx, SharedStats};
 
 /// The vehicle clock: seconds, monotonic. The same clock the control loop
 /// passes to the vehicle, so failsafe timers and mission times agree.
 pub type Clock = Arc<dyn Fn() -> f64 + Send + Sync>;
 
+/// A future that resolves once the vehicle clock reads at least the time
+/// (s) it was made for; see [`GcsConfig::sleep_until`].
+pub type SleepUntil = Arc<dyn Fn(f64) -> Pin<Box<dyn Future<Output = ()> + Send>> + Send + Sync>;
+
+/// Which way a frame went, for [`GcsConfig::tap`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Direction {
+    /// Received from a ground station.
+    Received,
+    /// Sent by the service.
+    Sent,
+}
+
+/// Sees the raw bytes of every frame in and out; see [`GcsConfig::tap`].
+pub type FrameTap = Arc<dyn Fn(Direction, &[u8]) + Send + Sync>;
+
 /// A running ground-station server.
 ///
-/// Timing: the task wakes every `tick` (10 ms) of tokio time and calls
+/// Timing: the task wakes every `tick` (10 ms) of tokio time, or of
+/// `clock()` when [`GcsConfig::sleep_until`] is given, and calls
 /// [`Service::tick`] with `clock()`. Heartbeat and stream rates are in
 /// `clock()` seconds: with the default clock (tokio time since spawn) they
 /// are wall-clock rates, and a test on a paused tokio runtime
 /// (`#[tokio::test(start_paused = true)]`) advances them deterministically;
-/// a composition passing the SITL simulated clock gets rates in simulated
-/// time (as ArduPilot SITL with a speedup).
+/// a composition passing the SITL simulated clock and its `sleep_until`
+/// gets rates in simulated time at any speedup (as ArduPilot SITL). With a
+/// simulated clock but tokio-time ticks, a stream cannot exceed one message
+/// per tick, i.e. 100 / speedup Hz of simulated time.
 pub struct GcsServer {
     task: JoinHandle<()>,
     local_addrs: Vec<SocketAddr>,
@@ -49,8 +72,24 @@ pub struct GcsConfig {
     pub service: ServiceConfig,
     /// Vehicle clock; `None` = tokio time since spawn.
     pub clock: Option<Clock>,
-    /// Period of the service's timer (tokio time).
+    /// Waits for a time of `clock`. When given (together with `clock`),
+    /// the service ticks every `tick` of `clock()` instead of tokio time:
+    /// the phase is kept, and after a stall (the clock jumped past several
+    /// ticks) it ticks once and resumes from the clock's present. Needed
+    /// when `clock` is simulated and runs faster than tokio time, so stream
+    /// rates hold in simulated time. `None` = a tokio interval of `tick`
+    /// (missed ticks skipped). Ignored, with a warning, when `clock` is `None`.
+    pub sleep_until: Option<SleepUntil>,
+    /// Period of the service's timer (tokio time, or `clock` time with
+    /// `sleep_until`); at least 1 ms is used.
     pub tick: Duration,
+    /// Called on the service task with the bytes of every frame received
+    /// from a ground station ([`Direction::Received`]: re-encoded from the
+    /// validated header and payload, so MAVLink 1 stays MAVLink 1 and a
+    /// signature is not kept) and of every frame the service sends
+    /// ([`Direction::Sent`]: once per frame, however many peers it goes to,
+    /// and even with no peer connected). For a .tlog; it must not block.
+    pub tap: Option<FrameTap>,
 }
 
 impl Default for GcsConfig {
@@ -58,7 +97,9 @@ impl Default for GcsConfig {
         Self {
             service: ServiceConfig::default(),
             clock: None,
+            sleep_until: None,
             tick: Duration::from_millis(10),
+            tap: None,
         }
     }
 }
@@ -68,7 +109,9 @@ impl std::fmt::Debug for GcsConfig {
         f.debug_struct("GcsConfig")
             .field("service", &self.service)
             .field("clock", &self.clock.as_ref().map(|_| "custom"))
+            .field("sleep_until", &self.sleep_until.as_ref().map(|_| "custom"))
             .field("tick", &self.tick)
+            .field("tap", &self.tap.as_ref().map(|_| "custom"))
             .finish()
     }
 }
@@ -103,11 +146,34 @@ impl GcsServer {
             );
         }
         drop(ctx);
-        let clock: Clock = match config.clock {
-            Some(c) => c,
-            None => {
-                let t0 = tokio::time::Instant::now();
-                Arc::new(move || t0.elapsed().as_secs_f64())
+        let tick = config.tick.max(Duration::from_millis(1));
+        let (clock, ticker): (Clock, Ticker) = match (config.clock, config.sleep_until) {
+            (Some(c), Some(sleep_until)) => {
+                let period_s = tick.as_secs_f64();
+                let next_s = c() + period_s;
+                let sleep = sleep_until(next_s);
+                let ticker = Ticker::Clock {
+                    clock: c.clone(),
+                    sleep_until,
+                    period_s,
+                    next_s,
+                    sleep,
+                };
+                (c, ticker)
+            }
+            (clock, sleep_until) => {
+                let c: Clock = clock.unwrap_or_else(|| {
+                    if sleep_until.is_some() {
+                        tracing::warn!(
+                            "GcsConfig::sleep_until without a clock: ticking on tokio time"
+                        );
+                    }
+                    let t0 = tokio::time::Instant::now();
+                    Arc::new(move || t0.elapsed().as_secs_f64())
+                });
+                let mut timer = tokio::time::interval(tick);
+                timer.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+                (c, Ticker::Tokio(timer))
             }
         };
         let service = Service::new(vehicle, config.service, clock());
@@ -116,7 +182,8 @@ impl GcsServer {
             service,
             ev_rx,
             clock,
-            config.tick,
+            ticker,
+            config.tap,
             link_stats.clone(),
             service_stats.clone(),
         ));
@@ -168,10 +235,54 @@ impl Drop for GcsServer {
     }
 }
 
+/// When the service ticks.
+enum Ticker {
+    /// Every period of tokio time, missed ticks skipped.
+    Tokio(tokio::time::Interval),
+    /// Every `period_s` of `clock`; `sleep` waits for `next_s`.
+    Clock {
+        clock: Clock,
+        sleep_until: SleepUntil,
+        period_s: f64,
+        next_s: f64,
+        sleep: Pin<Box<dyn Future<Output = ()> + Send>>,
+    },
+}
+
+impl Ticker {
+    /// Waits for the next tick. Cancel-safe: a wait dropped by `select!`
+    /// resumes where it was.
+    async fn wait(&mut self) {
+        match self {
+            Ticker::Tokio(timer) => {
+                timer.tick().await;
+            }
+            Ticker::Clock {
+                clock,
+                sleep_until,
+                period_s,
+                next_s,
+                sleep,
+            } => {
+                sleep.as_mut().await;
+                let now = clock();
+                // Keep the phase; after a stall resume from now.
+                *next_s = if *next_s + *period_s > now {
+                    *next_s + *period_s
+                } else {
+                    now + *period_s
+                };
+                *sleep = sleep_until(*next_s);
+            }
+        }
+    }
+}
+
 struct Sender {
     peers: BTreeMap<u64, PeerTx>,
     seq: u8,
     stats: Arc<SharedStats>,
+    tap: Option<FrameTap>,
 }
 
 impl Sender {
@@ -186,6 +297,9 @@ impl Sender {
                 } => encode_v2_raw(self.seq, SYSTEM_ID, COMPONENT_ID, *id, *extra_crc, payload),
             };
             self.seq = self.seq.wrapping_add(1);
+            if let Some(tap) = &self.tap {
+                tap(Direction::Sent, &bytes);
+            }
             match o.dest {
                 Dest::Peer(p) => {
                     if let Some(tx) = self.peers.get(&p)
@@ -206,11 +320,42 @@ impl Sender {
     }
 }
 
+/// A received frame as bytes (MAVLink 1 stays MAVLink 1), for the tap.
+fn frame_bytes(f: &RawFrame) -> Vec<u8> {
+    use mavlink::Message;
+    let extra = MavMessage::extra_crc(f.message_id);
+    match f.version {
+        MavlinkVersion::V2 => encode_v2_raw(
+            f.sequence,
+            f.system_id,
+            f.component_id,
+            f.message_id,
+            extra,
+            &f.payload,
+        ),
+        MavlinkVersion::V1 => {
+            let mut out = vec![
+                0xFE,
+                f.payload.len() as u8,
+                f.sequence,
+                f.system_id,
+                f.component_id,
+                f.message_id as u8,
+            ];
+            out.extend_from_slice(&f.payload);
+            let crc = mavlink::calculate_crc(&out[1..], extra);
+            out.extend_from_slice(&crc.to_le_bytes());
+            out
+        }
+    }
+}
+
 async fn run(
     mut service: Service,
     mut events: mpsc::Receiver<LinkEvent>,
     clock: Clock,
-    tick: Duration,
+    mut ticker: Ticker,
+    tap: Option<FrameTap>,
     link_stats: Arc<SharedStats>,
     service_stats: Arc<std::sync::Mutex<ServiceStats>>,
 ) {
@@ -218,9 +363,8 @@ async fn run(
         peers: BTreeMap::new(),
         seq: 0,
         stats: link_stats,
+        tap,
     };
-    let mut timer = tokio::time::interval(tick);
-    timer.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     loop {
         tokio::select! {
             ev = events.recv() => {
@@ -238,12 +382,15 @@ async fn run(
                         service.peer_disconnected(peer);
                     }
                     LinkEvent::Frame { peer, frame } => {
+                        if let Some(tap) = &sender.tap {
+                            tap(Direction::Received, &frame_bytes(&frame));
+                        }
                         let outs = service.handle_frame(clock(), peer, &frame);
                         sender.send(outs);
                     }
                 }
             }
-            _ = timer.tick() => {
+            _ = ticker.wait() => {
                 service.set_link_errors(sender.stats.get().errors());
                 let outs = service.tick(clock());
                 sender.send(outs);

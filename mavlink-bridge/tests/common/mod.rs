@@ -45,6 +45,18 @@ pub fn vehicle() -> VehicleHandle {
     VehicleHandle::new(v)
 }
 
+/// The HEARTBEAT a ground station sends.
+pub fn gcs_heartbeat_msg() -> MavMessage {
+    MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+        custom_mode: 0,
+        mavtype: MavType::MAV_TYPE_GCS,
+        autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+        base_mode: MavModeFlag::empty(),
+        system_status: MavState::MAV_STATE_ACTIVE,
+        mavlink_version: 3,
+    })
+}
+
 /// A raw client: sends frames as GCS 255/190, receives our frames.
 pub enum Transport {
     Udp(UdpSocket, SocketAddr),
@@ -110,15 +122,7 @@ impl Client {
     }
 
     pub async fn gcs_heartbeat(&mut self) {
-        self.send(&MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-            custom_mode: 0,
-            mavtype: MavType::MAV_TYPE_GCS,
-            autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
-            base_mode: MavModeFlag::empty(),
-            system_status: MavState::MAV_STATE_ACTIVE,
-            mavlink_version: 3,
-        }))
-        .await;
+        self.send(&gcs_heartbeat_msg()).await;
     }
 
     /// Next frame from the server, or None after `WAIT`.
