@@ -86,6 +86,20 @@ impl Service {
         )
     }
 
+    /// MISSION_ACK(UNSUPPORTED) for a mission type we do not store, echoing
+    /// the type when the dialect knows it (else MAV_MISSION_TYPE_ALL).
+    fn unsupported_type(&self, peer: PeerId, f: &RawFrame, mission_type: u8) -> Out {
+        let t =
+            MavMissionType::from_u8(mission_type).unwrap_or(MavMissionType::MAV_MISSION_TYPE_ALL);
+        self.mission_ack(
+            peer,
+            f.system_id,
+            f.component_id,
+            t,
+            MavMissionResult::MAV_MISSION_UNSUPPORTED,
+        )
+    }
+
     fn request_item(&self, peer: PeerId, up: &Upload, seq: u16) -> Out {
         Out::to(
             peer,
@@ -284,15 +298,7 @@ impl Service {
     ) -> Vec<Out> {
         let (ts, tc) = (f.system_id, f.component_id);
         let Some(mt) = MissionType::from_mav(mission_type) else {
-            let t = MavMissionType::from_u8(mission_type)
-                .unwrap_or(MavMissionType::MAV_MISSION_TYPE_ALL);
-            return vec![self.mission_ack(
-                peer,
-                ts,
-                tc,
-                t,
-                MavMissionResult::MAV_MISSION_UNSUPPORTED,
-            )];
+            return vec![self.unsupported_type(peer, f, mission_type)];
         };
         let v = self.vehicle.lock();
         let count = v.mission(mt).len() as u16;
@@ -320,15 +326,7 @@ impl Service {
     ) -> Vec<Out> {
         let (ts, tc) = (f.system_id, f.component_id);
         let Some(mt) = MissionType::from_mav(mission_type) else {
-            let t = MavMissionType::from_u8(mission_type)
-                .unwrap_or(MavMissionType::MAV_MISSION_TYPE_ALL);
-            return vec![self.mission_ack(
-                peer,
-                ts,
-                tc,
-                t,
-                MavMissionResult::MAV_MISSION_UNSUPPORTED,
-            )];
+            return vec![self.unsupported_type(peer, f, mission_type)];
         };
         let item = self
             .vehicle
@@ -404,15 +402,7 @@ impl Service {
         } else if let Some(t) = MissionType::from_mav(mission_type) {
             vec![t]
         } else {
-            let t = MavMissionType::from_u8(mission_type)
-                .unwrap_or(MavMissionType::MAV_MISSION_TYPE_ALL);
-            return vec![self.mission_ack(
-                peer,
-                ts,
-                tc,
-                t,
-                MavMissionResult::MAV_MISSION_UNSUPPORTED,
-            )];
+            return vec![self.unsupported_type(peer, f, mission_type)];
         };
         let mut v = self.vehicle.lock();
         for t in types {
