@@ -217,9 +217,9 @@ impl BoardTime {
 }
 
 struct State {
-    /// The state estimator, owned by the loop (not the pipeline) so that a
-    /// gain change, which rebuilds the pipeline, never restarts it.
-    nav: Estimator,
+    /// The whole cascade, estimator included: a gain change goes through
+    /// `Pipeline::set_params`, which keeps the estimate and the disturbance
+    /// estimate running.
     pipeline: Pipeline,
     pipeline_config: PipelineConfig,
     connected: bool,
@@ -245,14 +245,13 @@ impl State {
                 self.marker_us = None;
                 self.board_rx_s = None;
                 self.last_imu_arrival = None;
-                self.nav.reset();
                 self.reset_pipeline();
             }
             BoardEvent::Imu(r, at) => {
                 self.heard(r.time_usec, now_s);
                 self.last_imu_arrival = Some(at);
                 if let Some(s) = self.imu_sample(&r)
-                    && let Err(e) = self.nav.predict_imu(&s)
+                    && let Err(e) = self.pipeline.on_imu(&s)
                 {
                     self.nav_error("IMU", &e);
                 }
@@ -260,7 +259,7 @@ impl State {
             BoardEvent::Gnss(g) => {
                 self.heard(g.time_usec, now_s);
                 if let Some(s) = self.gnss_sample(&g)
-                    && let Err(e) = self.nav.update_gnss(&s)
+                    && let Err(e) = self.pipeline.on_gnss(&s)
                 {
                     self.nav_error("GNSS", &e);
                 }
@@ -358,7 +357,6 @@ pub async fn run(
     pipeline_config.validate()?;
     let dt = 1.0 / config.rate_hz;
     let mut st = State {
-        nav: Estimator::new(pipeline_config.nav.clone()).map_err(PipelineError::from)?,
         pipeline: Pipeline::new(pipeline_config.clone())?,
         pipeline_config,
         connected: false,
@@ -506,7 +504,7 @@ pub async fn run(
         let board_alive = st.connected
             && !st.board_fault
             && st.board_rx_s.is_some_and(|r| t - r <= board_timeout_s);
-        let (nav, nav_ok, estimate) = vehicle_health(&st.nav, t);
+        let (nav, nav_ok, estimate) = vehicle_health(st.pipeline.estimator(), t);
         let collision = match &io.collisions {
             Some(c) => {
                 let n = c.load(Ordering::Relaxed);
@@ -575,13 +573,10 @@ pub async fn run(
         } else {
             None
         };
-        // The loop's estimator gives the state; the pipeline's own stays
-        // empty, so without a healthy estimate it goes neutral by itself.
-        let source = match estimate {
-            Some(s) if nav_ok => StateSource::Exact(s),
-            _ => StateSource::Estimator,
-        };
-        let out = st.pipeline.tick(t, tick_dt, source, reference);
+        // Without a healthy estimate the pipeline goes neutral by itself.
+        let out = st
+            .pipeline
+            .tick(t, tick_dt, StateSource::Estimator, reference);
         let thrust = if out.neutral || reference.is_none() {
             [0.0, 0.0]
         } else {
