@@ -1,13 +1,13 @@
 #!/usr/bin/env bash
 # Runs the browser test and the schemathesis fuzzing against the web API
-# over the fake vehicle (`cargo run -p web-api --example fake_server`), to
-# check the scripts themselves without a `usv sitl`.
+# over the real autopilot Vehicle with a kinematic boat for a plant
+# (`cargo run -p web-api --example fake_server`), to check the scripts
+# themselves without a `usv sitl`.
 #
 #   tests/web/run_against_fake.sh [PYTHON]
 #
 # PYTHON defaults to .venv/bin/python; it needs tests/web/requirements.txt.
-# USV_FAKE_ARGS=--vehicle serves the real autopilot Vehicle through the
-# HandleApi adapter (perfect-tracker plant) instead of the fake.
+# USV_FAKE_ARGS passes more arguments to fake_server (e.g. --demo).
 # Results (screenshot, JUnit report) go to runs/web-fake/.
 set -euo pipefail
 cd "$(dirname "$0")/../.."

@@ -1,17 +1,20 @@
 //! Router tests: every endpoint with good input, bad input (each 422 names
 //! the field), auth (401), the body limit (413), path traversal and SSE.
-//! The vehicle is `web_api::fake::FakeVehicle`, which validates with the
-//! autopilot's own functions.
+//! The vehicle is the real `autopilot::vehicle::Vehicle` behind the adapter
+//! `usv` serves (`web_api::lockstep::LockstepVehicle`: a kinematic boat for
+//! a plant, time advanced only by the test).
 
 use std::sync::Arc;
 
+use autopilot::nav::{InitStage, NavHealth};
+use autopilot::vehicle::NavStatus;
 use axum::Router;
 use axum::body::{Body, to_bytes};
 use axum::http::{Method, Request, StatusCode, header};
 use futures::StreamExt;
 use serde_json::{Value, json};
 use tower::ServiceExt;
-use web_api::fake::FakeVehicle;
+use web_api::lockstep::LockstepVehicle;
 use web_api::{ApiConfig, ApiToken, VehicleApi};
 
 const TOKEN: &str = "test-token-0123456789";
@@ -19,7 +22,7 @@ const RUN: &str = "2026-12-13T16-00-00";
 
 struct Fixture {
     app: Router,
-    fake: Arc<FakeVehicle>,
+    vehicle: Arc<LockstepVehicle>,
     _dir: tempfile::TempDir,
 }
 
@@ -36,13 +39,13 @@ fn fixture_with(config: impl FnOnce(&mut ApiConfig)) -> Fixture {
     )
     .unwrap();
     std::fs::write(dir.path().join("secret.csv"), "do not serve").unwrap();
-    let fake = FakeVehicle::new(Some(runs));
+    let vehicle = LockstepVehicle::new(Some(runs));
     let mut cfg = ApiConfig::with_token(ApiToken::new(TOKEN).unwrap());
     config(&mut cfg);
-    let app = web_api::router(fake.clone(), cfg);
+    let app = web_api::router(vehicle.clone(), cfg);
     Fixture {
         app,
-        fake,
+        vehicle,
         _dir: dir,
     }
 }
@@ -201,7 +204,7 @@ async fn state_changes_without_token_are_401() {
         }
     }
     // Nothing happened.
-    assert!(!f.fake.status().armed);
+    assert!(!f.vehicle.status().armed);
 }
 
 #[tokio::test]
@@ -232,13 +235,13 @@ async fn gains_get_put_round_trip() {
         String::from_utf8_lossy(&r.bytes)
     );
     assert_eq!(r.json()["observer"]["alpha_u"], 3.0);
-    assert_eq!(f.fake.gains().observer.alpha_u, 3.0);
+    assert_eq!(f.vehicle.gains().observer.alpha_u, 3.0);
 }
 
 #[tokio::test]
 async fn gains_put_out_of_range_names_field_bound_value_and_changes_nothing() {
     let f = fixture();
-    let before = f.fake.gains();
+    let before = f.vehicle.gains();
     let mut g = get(&f.app, "/api/gains").await.json();
     g["observer"]["alpha_v"] = json!(5000.0);
     g["observer"]["alpha_u"] = json!(3.0);
@@ -247,25 +250,29 @@ async fn gains_put_out_of_range_names_field_bound_value_and_changes_nothing() {
     assert_eq!(b["parameter"], "OBS_ALPHA_V");
     assert_eq!(b["bound"], "[0, 1000]");
     assert_eq!(b["value"], 5000.0);
-    assert_eq!(f.fake.gains(), before, "a refused set must change nothing");
+    assert_eq!(
+        f.vehicle.gains(),
+        before,
+        "a refused set must change nothing"
+    );
 }
 
 #[tokio::test]
 async fn gains_put_with_a_member_left_out_is_refused_naming_it() {
     let f = fixture();
-    let before = f.fake.gains();
+    let before = f.vehicle.gains();
     let mut g = get(&f.app, "/api/gains").await.json();
     g["ida_pbc"].as_object_mut().unwrap().remove("delta_m");
     g["observer"]["alpha_u"] = json!(3.0);
     let r = json_req(&f.app, Method::PUT, "/api/gains", &g).await;
     assert_422_names(&r, "ida_pbc.delta_m");
-    assert_eq!(f.fake.gains(), before);
+    assert_eq!(f.vehicle.gains(), before);
 }
 
 #[tokio::test]
 async fn gains_patch_changes_only_the_given_member() {
     let f = fixture();
-    let before = f.fake.gains();
+    let before = f.vehicle.gains();
     let r = json_req(
         &f.app,
         Method::PATCH,
@@ -279,7 +286,7 @@ async fn gains_patch_changes_only_the_given_member() {
         "{}",
         String::from_utf8_lossy(&r.bytes)
     );
-    let after = f.fake.gains();
+    let after = f.vehicle.gains();
     assert_eq!(after.mission.wp_radius_m, 2.5);
     let mut expect = before;
     expect.mission.wp_radius_m = 2.5;
@@ -301,7 +308,7 @@ async fn gains_patch_cross_check_refusal_names_the_parameter() {
     assert_eq!(b["parameter"], "IDA_KD2");
     assert_eq!(b["value"], 2.0);
     assert_eq!(
-        f.fake.gains().ida_pbc.kd2,
+        f.vehicle.gains().ida_pbc.kd2,
         web_api::gains::Gains::default().ida_pbc.kd2
     );
 }
@@ -452,7 +459,7 @@ async fn start_without_pending_is_409() {
         r.json()["error"]
             .as_str()
             .unwrap()
-            .contains("no uploaded trajectory")
+            .contains("no trajectory uploaded")
     );
 }
 
@@ -768,7 +775,13 @@ async fn arm_and_disarm() {
 #[tokio::test]
 async fn refused_arm_is_409_with_the_reason_and_force_overrides() {
     let f = fixture();
-    f.fake.set_prearm_failure(Some("estimator not healthy"));
+    // The estimator has no GNSS fix yet: the vehicle's own arming check refuses.
+    f.vehicle.set_nav(NavStatus {
+        health: Some(NavHealth::Initialising {
+            waiting_for: InitStage::GnssFix,
+        }),
+        position_std_m: None,
+    });
     let r = send(
         &f.app,
         Method::POST,
@@ -781,11 +794,14 @@ async fn refused_arm_is_409_with_the_reason_and_force_overrides() {
     assert_eq!(r.status, StatusCode::CONFLICT);
     let b = r.json();
     assert_eq!(b["code"], "refused");
-    assert_eq!(b["error"], "PreArm: estimator not healthy");
-    assert!(!f.fake.status().armed);
+    assert_eq!(
+        b["error"],
+        "PreArm: estimator not healthy: nav init: waiting for GNSS fix"
+    );
+    assert!(!f.vehicle.status().armed);
     let r = json_req(&f.app, Method::POST, "/api/arm", &json!({"force": true})).await;
     assert_eq!(r.status, StatusCode::OK);
-    assert!(f.fake.status().armed);
+    assert!(f.vehicle.status().armed);
 }
 
 #[tokio::test]
@@ -807,9 +823,9 @@ async fn mode_change_and_refusal() {
         r.json()["error"]
             .as_str()
             .unwrap()
-            .contains("AUTO needs a trajectory")
+            .contains("Mode change to AUTO failed: no mission")
     );
-    assert_eq!(f.fake.status().mode, web_api::dto::ModeName::Hold);
+    assert_eq!(f.vehicle.status().mode, web_api::dto::ModeName::Hold);
 }
 
 #[tokio::test]
@@ -836,20 +852,22 @@ async fn auto_tracks_the_started_trajectory() {
     .await;
     let r = json_req(&f.app, Method::PUT, "/api/mode", &json!({"mode":"AUTO"})).await;
     assert_eq!(r.status, StatusCode::OK);
-    let start = f.fake.status().estimate.unwrap();
+    let start = f.vehicle.status().estimate.unwrap();
     for _ in 0..50 {
-        f.fake.step(0.1);
+        f.vehicle.step(0.1);
     }
     let s = get(&f.app, "/api/status").await.json();
     let moved = (s["estimate"]["north_m"].as_f64().unwrap() - start.north_m)
         .hypot(s["estimate"]["east_m"].as_f64().unwrap() - start.east_m);
     assert!(
         moved > 1.0,
-        "the fake boat closes on the reference: moved {moved} m"
+        "the boat closes on the reference: moved {moved} m"
     );
+    // The vehicle builds the plan on the first tick after the start
+    // (t = 0.1 s): 5 s later it is 4.9 s into the trajectory.
     assert_eq!(
         s["reference"]["t_s"].as_f64().map(|t| (t * 10.0).round()),
-        Some(50.0)
+        Some(49.0)
     );
 }
 
@@ -933,12 +951,12 @@ async fn sse_yields_status_and_event_events() {
             .starts_with("text/event-stream")
     );
     let mut body = resp.into_body().into_data_stream();
-    let fake = f.fake.clone();
+    let vehicle = f.vehicle.clone();
     tokio::spawn(async move {
-        fake.arm(false).unwrap();
+        vehicle.arm(false).unwrap();
         for _ in 0..20 {
             tokio::time::sleep(std::time::Duration::from_millis(100)).await;
-            fake.step(0.1);
+            vehicle.step(0.1);
         }
     });
     let mut text = String::new();
@@ -974,7 +992,7 @@ async fn sse_yields_status_and_event_events() {
         text.contains("event: event"),
         "the arm announcement is streamed: {text}"
     );
-    assert!(text.contains("\"text\":\"armed\""));
+    assert!(text.contains("\"text\":\"Arming motors\""));
 }
 
 // ------------------------------------------------------------------ docs, dashboard
@@ -1055,14 +1073,14 @@ async fn unknown_path_is_json_404() {
 #[tokio::test]
 async fn graceful_shutdown_ends_open_event_streams() {
     use tokio::io::{AsyncReadExt, AsyncWriteExt};
-    let fake = FakeVehicle::new(None);
+    let vehicle = LockstepVehicle::new(None);
     let cfg = ApiConfig::with_token(ApiToken::new(TOKEN).unwrap());
     let listener = web_api::bind("127.0.0.1:0".parse().unwrap(), &cfg)
         .await
         .unwrap();
     let addr = listener.local_addr().unwrap();
     let (tx, rx) = tokio::sync::oneshot::channel::<()>();
-    let server = tokio::spawn(web_api::serve_on(listener, fake, cfg, async {
+    let server = tokio::spawn(web_api::serve_on(listener, vehicle, cfg, async {
         let _ = rx.await;
     }));
     let mut sock = tokio::net::TcpStream::connect(addr).await.unwrap();
@@ -1088,7 +1106,7 @@ async fn history_holds_the_last_minute_oldest_first() {
     // 100 s of vehicle time at the publisher's 10 Hz; each step lets the
     // recorder (a task on this single-threaded runtime) take the snapshot.
     for _ in 0..1000 {
-        f.fake.step(0.1);
+        f.vehicle.step(0.1);
         tokio::task::yield_now().await;
     }
     let r = get(&f.app, "/api/telemetry/history").await;
@@ -1106,7 +1124,7 @@ async fn history_holds_the_last_minute_oldest_first() {
         times.len()
     );
     assert!(times.windows(2).all(|w| w[0] < w[1]), "oldest first");
-    let now = f.fake.status().time_s;
+    let now = f.vehicle.status().time_s;
     assert!(
         (times.last().unwrap() - now).abs() < 1e-6,
         "ends at the latest snapshot"
