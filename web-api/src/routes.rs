@@ -237,8 +237,8 @@ fn start_flag(uri: &Uri) -> Result<bool, ApiError> {
 
 /// Uploads a trajectory as the *pending* one; the trajectory being tracked
 /// is not disturbed until the new one is started (`?start=true` here, or
-/// `POST /api/trajectory/start`). JSON: one of the `TrajectorySpecDoc`
-/// shapes. CSV (`Content-Type: text/csv`): header `t,north,east`, one row
+/// `POST /api/trajectory/start`). JSON: a `TrajectorySpec`, tagged by
+/// `kind`. CSV (`Content-Type: text/csv`): header `t,north,east`, one row
 /// per sample, interpolated by a C2 cubic spline (velocity and acceleration
 /// are its derivatives). A 422 names the first offending row and field, and
 /// for limits the sample and the limit.
@@ -246,7 +246,7 @@ fn start_flag(uri: &Uri) -> Result<bool, ApiError> {
     params(("start" = Option<bool>, Query, description = "Start the new trajectory at once (default false)")),
     request_body(description = "A trajectory spec (JSON) or samples (CSV, header t,north,east)",
         content(
-            (crate::trajectory::TrajectorySpecDoc = "application/json"),
+            (autopilot::guidance::TrajectorySpec = "application/json"),
             (String = "text/csv", example = "t,north,east\n0,0,0\n10,5,0\n20,5,5\n"))),
     security(("bearer" = [])),
     responses(

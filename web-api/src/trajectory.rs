@@ -1,6 +1,8 @@
-//! `PUT /api/trajectory` and `GET /api/trajectory`: bodies, the OpenAPI
-//! description of `TrajectorySpec`, and the mapping of guidance errors to
-//! 422 bodies that name the row, the field, the bound and the value.
+//! `PUT /api/trajectory` and `GET /api/trajectory`: bodies, and the mapping
+//! of guidance errors to 422 bodies that name the row, the field, the bound
+//! and the value. The OpenAPI schema of the spec is the autopilot's own
+//! (`autopilot` feature `utoipa`), checked against the validation by
+//! `tests/schema.rs`.
 //!
 //! Uploading and starting are separate, so an upload never disturbs the
 //! trajectory being tracked: `PUT /api/trajectory` validates and stores the
@@ -44,7 +46,7 @@ pub struct TrajectoryInfo {
     /// Where it came from.
     pub source: TrajectorySource,
     /// The spec as uploaded (`null` for mission legs, RTL, station keeping).
-    #[schema(value_type = Option<TrajectorySpecDoc>)]
+    #[schema(value_type = Option<TrajectorySpec>)]
     pub spec: Option<serde_json::Value>,
     /// Increases with every upload and start.
     pub revision: u64,
@@ -271,250 +273,6 @@ pub fn invalid_trajectory(e: &GuidanceError, csv: Option<&str>) -> ApiError {
     }))
 }
 
-// ---------------------------------------------------------------------------
-// OpenAPI description of `TrajectorySpec`. The autopilot types carry no
-// utoipa derives (the core has no web dependencies), so these mirror them
-// for the document only, with the ranges `TrajectorySpec::build_report`
-// checks; the tests check both accept the same examples and that every real
-// spec serialises into this shape. Members with a default may be left out
-// but not be `null`; `Option` members may be `null`.
-
-/// A point in local metres.
-#[derive(Default, Deserialize, ToSchema)]
-#[serde(deny_unknown_fields)]
-#[allow(dead_code)]
-pub struct NePointDoc {
-    /// North, m.
-    #[schema(minimum = -100000.0, maximum = 100000.0)]
-    north: f64,
-    /// East, m.
-    #[schema(minimum = -100000.0, maximum = 100000.0)]
-    east: f64,
-}
-
-/// A point as latitude/longitude, converted around the home position.
-#[derive(Deserialize, ToSchema)]
-#[serde(deny_unknown_fields)]
-#[allow(dead_code)]
-pub struct LatLonDoc {
-    /// Latitude, deg.
-    #[schema(minimum = -89.0, maximum = 89.0)]
-    lat: f64,
-    /// Longitude, deg.
-    #[schema(minimum = -180.0, maximum = 180.0)]
-    lon: f64,
-}
-
-/// A local or geodetic point.
-#[derive(Deserialize, ToSchema)]
-#[serde(untagged)]
-#[allow(dead_code)]
-pub enum PointDoc {
-    /// Local.
-    Local(NePointDoc),
-    /// Lat/lon.
-    Geo(LatLonDoc),
-}
-
-/// A local waypoint with an optional new cruise speed from here on.
-#[derive(Deserialize, ToSchema)]
-#[serde(deny_unknown_fields)]
-#[allow(dead_code)]
-pub struct LocalWaypointDoc {
-    /// North, m.
-    #[schema(minimum = -100000.0, maximum = 100000.0)]
-    north: f64,
-    /// East, m.
-    #[schema(minimum = -100000.0, maximum = 100000.0)]
-    east: f64,
-    /// Cruise speed from this point on, m/s.
-    #[serde(default)]
-    #[schema(exclusive_minimum = 0.0, maximum = 100.0)]
-    speed_m_s: Option<f64>,
-}
-
-/// A lat/lon waypoint with an optional new cruise speed from here on.
-#[derive(Deserialize, ToSchema)]
-#[serde(deny_unknown_fields)]
-#[allow(dead_code)]
-pub struct GeoWaypointDoc {
-    /// Latitude, deg.
-    #[schema(minimum = -89.0, maximum = 89.0)]
-    lat: f64,
-    /// Longitude, deg.
-    #[schema(minimum = -180.0, maximum = 180.0)]
-    lon: f64,
-    /// Cruise speed from this point on, m/s.
-    #[serde(default)]
-    #[schema(exclusive_minimum = 0.0, maximum = 100.0)]
-    speed_m_s: Option<f64>,
-}
-
-/// A waypoint, local or lat/lon.
-#[derive(Deserialize, ToSchema)]
-#[serde(untagged)]
-#[allow(dead_code)]
-pub enum WaypointDoc {
-    /// Local.
-    Local(LocalWaypointDoc),
-    /// Lat/lon.
-    Geo(GeoWaypointDoc),
-}
-
-/// One row of a samples reference.
-#[derive(Deserialize, ToSchema)]
-#[serde(deny_unknown_fields)]
-#[allow(dead_code)]
-pub struct SampleRowDoc {
-    /// Time, s, strictly increasing; row 0 is reference time 0.
-    #[schema(minimum = -10000000.0, maximum = 10000000.0)]
-    t: f64,
-    /// North, m.
-    #[schema(minimum = -100000.0, maximum = 100000.0)]
-    north: f64,
-    /// East, m.
-    #[schema(minimum = -100000.0, maximum = 100000.0)]
-    east: f64,
-}
-
-/// Direction on a circle seen from above, north up.
-#[derive(Default, Deserialize, ToSchema)]
-#[serde(rename_all = "lowercase")]
-#[allow(dead_code)]
-pub enum DirectionDoc {
-    /// Clockwise (default).
-    #[default]
-    Cw,
-    /// Counter-clockwise.
-    Ccw,
-}
-
-/// A reference to track, tagged by `kind`. Every kind takes
-/// `allow_infeasible` (build it even beyond the vessel's speed and
-/// acceleration limits). Unknown members are refused.
-#[derive(Deserialize, ToSchema)]
-#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
-#[allow(dead_code)]
-pub enum TrajectorySpecDoc {
-    /// The paper's bow (eq. 48): north = c_n + A sin(2 pi t/T), east = c_e - A sin(4 pi t/T).
-    Bow {
-        /// A, m.
-        #[schema(exclusive_minimum = 0.0, maximum = 100000.0)]
-        amplitude_m: f64,
-        /// T, s.
-        #[schema(exclusive_minimum = 0.0, maximum = 1000000.0)]
-        period_s: f64,
-        /// Centre (default the origin).
-        #[serde(default)]
-        center: NePointDoc,
-        /// Build beyond the vessel's limits.
-        #[serde(default)]
-        allow_infeasible: bool,
-    },
-    /// Constant speed around a centre; give exactly one of `period_s` and `speed_m_s`.
-    Circle {
-        /// Radius, m.
-        #[schema(exclusive_minimum = 0.0, maximum = 100000.0)]
-        radius_m: f64,
-        /// Lap time, s.
-        #[serde(default)]
-        #[schema(exclusive_minimum = 0.0, maximum = 1000000.0)]
-        period_s: Option<f64>,
-        /// Speed along the circle, m/s.
-        #[serde(default)]
-        #[schema(exclusive_minimum = 0.0, maximum = 100.0)]
-        speed_m_s: Option<f64>,
-        /// Centre (default the origin).
-        #[serde(default)]
-        center: NePointDoc,
-        /// `cw` (default) or `ccw`.
-        #[serde(default)]
-        direction: DirectionDoc,
-        /// Bearing of the start point from the centre, deg clockwise from north.
-        #[serde(default)]
-        #[schema(minimum = -360.0, maximum = 360.0)]
-        start_angle_deg: f64,
-        /// Build beyond the vessel's limits.
-        #[serde(default)]
-        allow_infeasible: bool,
-    },
-    /// north = c_n + A_n sin(2 pi t/T_n + phi_n), east = c_e + A_e sin(2 pi t/T_e + phi_e).
-    Lissajous {
-        /// A_n, m.
-        #[schema(minimum = -100000.0, maximum = 100000.0)]
-        amplitude_north_m: f64,
-        /// A_e, m.
-        #[schema(minimum = -100000.0, maximum = 100000.0)]
-        amplitude_east_m: f64,
-        /// T_n, s.
-        #[schema(exclusive_minimum = 0.0, maximum = 1000000.0)]
-        period_north_s: f64,
-        /// T_e, s.
-        #[schema(exclusive_minimum = 0.0, maximum = 1000000.0)]
-        period_east_s: f64,
-        /// phi_n, rad.
-        #[serde(default)]
-        #[schema(minimum = -100.0, maximum = 100.0)]
-        phase_north_rad: f64,
-        /// phi_e, rad.
-        #[serde(default)]
-        #[schema(minimum = -100.0, maximum = 100.0)]
-        phase_east_rad: f64,
-        /// Centre (default the origin).
-        #[serde(default)]
-        center: NePointDoc,
-        /// Build beyond the vessel's limits.
-        #[serde(default)]
-        allow_infeasible: bool,
-    },
-    /// From `from` to `to` at `speed_m_s`, starting and ending at rest.
-    Line {
-        /// Start.
-        from: PointDoc,
-        /// End, at least 0.01 m from the start.
-        to: PointDoc,
-        /// Cruise speed, m/s.
-        #[schema(exclusive_minimum = 0.0, maximum = 100.0)]
-        speed_m_s: f64,
-        /// Ramp acceleration, m/s^2 (default the vessel limit).
-        #[serde(default)]
-        #[schema(exclusive_minimum = 0.0, maximum = 100.0)]
-        accel_m_s2: Option<f64>,
-        /// Build beyond the vessel's limits.
-        #[serde(default)]
-        allow_infeasible: bool,
-    },
-    /// A smooth path through the points, corners rounded, within the limits.
-    Waypoints {
-        /// Cruise speed, m/s.
-        #[schema(exclusive_minimum = 0.0, maximum = 100.0)]
-        speed_m_s: f64,
-        /// The points.
-        #[schema(min_items = 2, max_items = 10000)]
-        points: Vec<WaypointDoc>,
-        /// Acceleration limit, m/s^2 (default the vessel limit).
-        #[serde(default)]
-        #[schema(exclusive_minimum = 0.0, maximum = 100.0)]
-        accel_m_s2: Option<f64>,
-        /// How far a rounded corner may miss its point, m (default 1).
-        #[serde(default)]
-        #[schema(exclusive_minimum = 0.0, maximum = 1000.0)]
-        corner_tolerance_m: Option<f64>,
-        /// Build beyond the vessel's limits.
-        #[serde(default)]
-        allow_infeasible: bool,
-    },
-    /// (t, north, east) rows interpolated by a C2 cubic spline.
-    Samples {
-        /// The rows.
-        #[schema(min_items = 1, max_items = 100000)]
-        samples: Vec<SampleRowDoc>,
-        /// Build beyond the vessel's limits.
-        #[serde(default)]
-        allow_infeasible: bool,
-    },
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -528,24 +286,6 @@ mod tests {
         r#"{"kind":"waypoints","speed_m_s":1.0,"points":[{"north":0,"east":0},{"lat":59.1,"lon":10.2,"speed_m_s":0.5}]}"#,
         r#"{"kind":"samples","samples":[{"t":0,"north":0,"east":0},{"t":1,"north":0.5,"east":0}]}"#,
     ];
-
-    #[test]
-    fn doc_mirror_and_real_type_accept_the_contract_shapes() {
-        for ex in EXAMPLES {
-            let real: TrajectorySpec = serde_json::from_str(ex).expect(ex);
-            let _doc: TrajectorySpecDoc = serde_json::from_str(ex).expect(ex);
-            // What the API sends back must fit the documented schema too.
-            let back = serde_json::to_string(&real).unwrap();
-            let _doc2: TrajectorySpecDoc = serde_json::from_str(&back).expect(&back);
-        }
-    }
-
-    #[test]
-    fn doc_mirror_refuses_unknown_fields_like_the_real_type() {
-        let ex = r#"{"kind":"bow","amplitude_m":5,"period_s":40,"colour":"red"}"#;
-        assert!(serde_json::from_str::<TrajectorySpec>(ex).is_err());
-        assert!(serde_json::from_str::<TrajectorySpecDoc>(ex).is_err());
-    }
 
     #[test]
     fn parse_spec_agrees_with_serde_on_the_contract_shapes() {

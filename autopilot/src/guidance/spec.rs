@@ -47,12 +47,16 @@ fn is_false(b: &bool) -> bool {
 }
 
 /// A point in the local North-East frame, m.
+// Named LocalPoint in the OpenAPI document: the web API has a `NePoint` of its own.
+#[cfg_attr(feature = "utoipa", derive(utoipa::ToSchema), schema(as = LocalPoint))]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct NePoint {
     /// North, m. Range [-100000, 100000].
+    #[cfg_attr(feature = "utoipa", schema(minimum = -100000.0, maximum = 100000.0))]
     pub north: f64,
     /// East, m. Range [-100000, 100000].
+    #[cfg_attr(feature = "utoipa", schema(minimum = -100000.0, maximum = 100000.0))]
     pub east: f64,
 }
 
@@ -80,12 +84,15 @@ fn check_coord(field: &str, v: f64) -> Result<(), GuidanceError> {
 }
 
 /// A WGS-84 point given as latitude and longitude, deg.
+#[cfg_attr(feature = "utoipa", derive(utoipa::ToSchema))]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct LatLon {
     /// Latitude, deg. Range [-89, 89].
+    #[cfg_attr(feature = "utoipa", schema(minimum = -89.0, maximum = 89.0))]
     pub lat: f64,
     /// Longitude, deg. Range [-180, 180].
+    #[cfg_attr(feature = "utoipa", schema(minimum = -180.0, maximum = 180.0))]
     pub lon: f64,
 }
 
@@ -122,6 +129,7 @@ impl LatLon {
 
 /// A point either local (`{"north":..,"east":..}`, m) or geodetic
 /// (`{"lat":..,"lon":..}`, deg, converted around the home position).
+#[cfg_attr(feature = "utoipa", derive(utoipa::ToSchema))]
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(untagged)]
 pub enum Point {
@@ -146,6 +154,7 @@ impl Point {
 }
 
 /// Direction of travel on a circle, seen from above with north up.
+#[cfg_attr(feature = "utoipa", derive(utoipa::ToSchema))]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Direction {
@@ -159,12 +168,21 @@ pub enum Direction {
 /// `kind = "bow"`: the paper's eq. 48 generalised,
 /// north = c_n + A sin(2 pi t / T), east = c_e - A sin(4 pi t / T).
 /// The paper: A = 5, T = 20, centre (0, 5).
+#[cfg_attr(feature = "utoipa", derive(utoipa::ToSchema))]
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct BowSpec {
     /// A, m. Range (0, 100000].
+    #[cfg_attr(
+        feature = "utoipa",
+        schema(exclusive_minimum = 0.0, maximum = 100000.0)
+    )]
     pub amplitude_m: f64,
     /// T, s. Range (0, 1e6].
+    #[cfg_attr(
+        feature = "utoipa",
+        schema(exclusive_minimum = 0.0, maximum = 1000000.0)
+    )]
     pub period_s: f64,
     /// Centre, m (default the origin).
     #[serde(default)]
@@ -176,16 +194,26 @@ pub struct BowSpec {
 
 /// `kind = "circle"`: constant speed around `center`. Give exactly one of
 /// `period_s` and `speed_m_s`.
+#[cfg_attr(feature = "utoipa", derive(utoipa::ToSchema))]
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CircleSpec {
     /// Radius, m. Range (0, 100000].
+    #[cfg_attr(
+        feature = "utoipa",
+        schema(exclusive_minimum = 0.0, maximum = 100000.0)
+    )]
     pub radius_m: f64,
     /// Time for one lap, s. Range (0, 1e6].
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[cfg_attr(
+        feature = "utoipa",
+        schema(exclusive_minimum = 0.0, maximum = 1000000.0)
+    )]
     pub period_s: Option<f64>,
     /// Speed along the circle, m/s. Range (0, 100].
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[cfg_attr(feature = "utoipa", schema(exclusive_minimum = 0.0, maximum = 100.0))]
     pub speed_m_s: Option<f64>,
     /// Centre, m (default the origin).
     #[serde(default)]
@@ -196,6 +224,7 @@ pub struct CircleSpec {
     /// Bearing of the start point from the centre, deg clockwise from north
     /// (default 0: start due north of the centre). Range [-360, 360].
     #[serde(default)]
+    #[cfg_attr(feature = "utoipa", schema(minimum = -360.0, maximum = 360.0))]
     pub start_angle_deg: f64,
     /// Build even if it exceeds the vessel's limits.
     #[serde(default, skip_serializing_if = "is_false")]
@@ -204,22 +233,35 @@ pub struct CircleSpec {
 
 /// `kind = "lissajous"`: north = c_n + A_n sin(2 pi t / T_n + phi_n),
 /// east = c_e + A_e sin(2 pi t / T_e + phi_e).
+#[cfg_attr(feature = "utoipa", derive(utoipa::ToSchema))]
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct LissajousSpec {
     /// A_n, m (sign flips the axis). Range [-100000, 100000].
+    #[cfg_attr(feature = "utoipa", schema(minimum = -100000.0, maximum = 100000.0))]
     pub amplitude_north_m: f64,
     /// A_e, m. Range [-100000, 100000].
+    #[cfg_attr(feature = "utoipa", schema(minimum = -100000.0, maximum = 100000.0))]
     pub amplitude_east_m: f64,
     /// T_n, s. Range (0, 1e6].
+    #[cfg_attr(
+        feature = "utoipa",
+        schema(exclusive_minimum = 0.0, maximum = 1000000.0)
+    )]
     pub period_north_s: f64,
     /// T_e, s. Range (0, 1e6].
+    #[cfg_attr(
+        feature = "utoipa",
+        schema(exclusive_minimum = 0.0, maximum = 1000000.0)
+    )]
     pub period_east_s: f64,
     /// phi_n, rad (default 0). Range [-100, 100].
     #[serde(default)]
+    #[cfg_attr(feature = "utoipa", schema(minimum = -100.0, maximum = 100.0))]
     pub phase_north_rad: f64,
     /// phi_e, rad (default 0). Range [-100, 100].
     #[serde(default)]
+    #[cfg_attr(feature = "utoipa", schema(minimum = -100.0, maximum = 100.0))]
     pub phase_east_rad: f64,
     /// Centre, m (default the origin).
     #[serde(default)]
@@ -231,6 +273,7 @@ pub struct LissajousSpec {
 
 /// `kind = "line"`: `from` to `to` at `speed_m_s`, starting and ending at
 /// rest with jerk-continuous ramps.
+#[cfg_attr(feature = "utoipa", derive(utoipa::ToSchema))]
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct LineSpec {
@@ -239,9 +282,11 @@ pub struct LineSpec {
     /// End point (local or lat/lon), at least 0.01 m from `from`.
     pub to: Point,
     /// Cruise speed, m/s. Range (0, 100]; must not exceed the vessel limit.
+    #[cfg_attr(feature = "utoipa", schema(exclusive_minimum = 0.0, maximum = 100.0))]
     pub speed_m_s: f64,
     /// Peak acceleration of the ramps, m/s^2 (default: the vessel limit).
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[cfg_attr(feature = "utoipa", schema(exclusive_minimum = 0.0, maximum = 100.0))]
     pub accel_m_s2: Option<f64>,
     /// Build even if it exceeds the vessel's limits.
     #[serde(default, skip_serializing_if = "is_false")]
@@ -249,33 +294,42 @@ pub struct LineSpec {
 }
 
 /// A local waypoint, m, with an optional new cruise speed from here on.
+#[cfg_attr(feature = "utoipa", derive(utoipa::ToSchema))]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct LocalWaypoint {
     /// North, m.
+    #[cfg_attr(feature = "utoipa", schema(minimum = -100000.0, maximum = 100000.0))]
     pub north: f64,
     /// East, m.
+    #[cfg_attr(feature = "utoipa", schema(minimum = -100000.0, maximum = 100000.0))]
     pub east: f64,
     /// Cruise speed from this point on, m/s (like MAV_CMD_DO_CHANGE_SPEED).
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[cfg_attr(feature = "utoipa", schema(exclusive_minimum = 0.0, maximum = 100.0))]
     pub speed_m_s: Option<f64>,
 }
 
 /// A lat/lon waypoint, deg, with an optional new cruise speed from here on.
+#[cfg_attr(feature = "utoipa", derive(utoipa::ToSchema))]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct GeoWaypoint {
     /// Latitude, deg.
+    #[cfg_attr(feature = "utoipa", schema(minimum = -89.0, maximum = 89.0))]
     pub lat: f64,
     /// Longitude, deg.
+    #[cfg_attr(feature = "utoipa", schema(minimum = -180.0, maximum = 180.0))]
     pub lon: f64,
     /// Cruise speed from this point on, m/s.
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[cfg_attr(feature = "utoipa", schema(exclusive_minimum = 0.0, maximum = 100.0))]
     pub speed_m_s: Option<f64>,
 }
 
 /// One entry of `points`: `{"north","east"}` or `{"lat","lon"}`, each with an
 /// optional `speed_m_s`.
+#[cfg_attr(feature = "utoipa", derive(utoipa::ToSchema))]
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(untagged)]
 pub enum WaypointPoint {
@@ -344,21 +398,26 @@ impl WaypointPoint {
 /// corners rounded by clothoid pairs (within `corner_tolerance_m` of each
 /// point), starting and ending at rest, within the speed and acceleration
 /// limits (see [`super::waypoints`]).
+#[cfg_attr(feature = "utoipa", derive(utoipa::ToSchema))]
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct WaypointsSpec {
     /// Cruise speed, m/s. Range (0, 100]; must not exceed the vessel limit.
+    #[cfg_attr(feature = "utoipa", schema(exclusive_minimum = 0.0, maximum = 100.0))]
     pub speed_m_s: f64,
     /// At least 2 points (at most 10000); consecutive duplicates (closer than
     /// 1 cm) are merged.
+    #[cfg_attr(feature = "utoipa", schema(min_items = 2, max_items = 10000))]
     pub points: Vec<WaypointPoint>,
     /// Acceleration limit (tangential and centripetal), m/s^2 (default: the
     /// vessel limit).
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[cfg_attr(feature = "utoipa", schema(exclusive_minimum = 0.0, maximum = 100.0))]
     pub accel_m_s2: Option<f64>,
     /// Largest distance by which a rounded corner may miss its waypoint, m
     /// (default 1.0). Range (0, 1000].
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[cfg_attr(feature = "utoipa", schema(exclusive_minimum = 0.0, maximum = 1000.0))]
     pub corner_tolerance_m: Option<f64>,
     /// Build even if `speed_m_s` or `accel_m_s2` exceed the vessel's limits.
     #[serde(default, skip_serializing_if = "is_false")]
@@ -366,24 +425,30 @@ pub struct WaypointsSpec {
 }
 
 /// One row of a `samples` reference.
+#[cfg_attr(feature = "utoipa", derive(utoipa::ToSchema))]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SampleRow {
     /// Time, s; strictly increasing. The reference starts at the first row's
     /// time (times are shifted so that row 0 is reference time 0).
+    #[cfg_attr(feature = "utoipa", schema(minimum = -10000000.0, maximum = 10000000.0))]
     pub t: f64,
     /// North, m.
+    #[cfg_attr(feature = "utoipa", schema(minimum = -100000.0, maximum = 100000.0))]
     pub north: f64,
     /// East, m.
+    #[cfg_attr(feature = "utoipa", schema(minimum = -100000.0, maximum = 100000.0))]
     pub east: f64,
 }
 
 /// `kind = "samples"`: (t, north, east) rows interpolated by a C2 cubic
 /// spline (see [`super::spline`]).
+#[cfg_attr(feature = "utoipa", derive(utoipa::ToSchema))]
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SamplesSpec {
     /// 1 to 100000 rows.
+    #[cfg_attr(feature = "utoipa", schema(min_items = 1, max_items = 100000))]
     pub samples: Vec<SampleRow>,
     /// Build even if the interpolant exceeds the vessel's limits.
     #[serde(default, skip_serializing_if = "is_false")]
@@ -406,6 +471,75 @@ pub enum TrajectorySpec {
     Waypoints(WaypointsSpec),
     /// Interpolated (t, north, east) samples.
     Samples(SamplesSpec),
+}
+
+/// The OpenAPI schema of [`TrajectorySpec`] (feature `utoipa`): a `oneOf`
+/// of one object per kind, each the derived schema of its spec struct with
+/// the `kind` tag added. Deriving on the enum itself would give
+/// `allOf[spec, {kind}]`, which the specs' `additionalProperties: false`
+/// (serde's `deny_unknown_fields`) would make unsatisfiable.
+#[cfg(feature = "utoipa")]
+mod schema {
+    use utoipa::openapi::schema::{Object, OneOf, Schema, Type};
+    use utoipa::openapi::{RefOr, SchemaFormat};
+    use utoipa::{PartialSchema, ToSchema};
+
+    use super::*;
+
+    /// `schema` of a spec struct with the required member `kind` = `tag`.
+    fn tagged(tag: &str, schema: RefOr<Schema>) -> RefOr<Schema> {
+        let RefOr::T(Schema::Object(mut obj)) = schema else {
+            return schema;
+        };
+        let mut kind = Object::with_type(Type::String);
+        kind.enum_values = Some(vec![tag.into()]);
+        kind.description = Some(format!("`{tag}`"));
+        kind.format = None::<SchemaFormat>;
+        // `kind` first, as clients write it.
+        let mut props = std::mem::take(&mut obj.properties);
+        obj.properties
+            .insert("kind".into(), RefOr::T(Schema::Object(kind)));
+        obj.properties.append(&mut props);
+        obj.required.insert(0, "kind".into());
+        RefOr::T(Schema::Object(obj))
+    }
+
+    impl PartialSchema for TrajectorySpec {
+        fn schema() -> RefOr<Schema> {
+            let mut one = OneOf::new();
+            one.items = vec![
+                tagged("bow", BowSpec::schema()),
+                tagged("circle", CircleSpec::schema()),
+                tagged("lissajous", LissajousSpec::schema()),
+                tagged("line", LineSpec::schema()),
+                tagged("waypoints", WaypointsSpec::schema()),
+                tagged("samples", SamplesSpec::schema()),
+            ];
+            one.description = Some(
+                "A reference to track, tagged by `kind`. Every kind takes `allow_infeasible` \
+                 (build it even beyond the vessel's speed and acceleration limits). Unknown \
+                 members are refused. Beyond these ranges the vehicle refuses (422) what \
+                 exceeds its speed or acceleration limits (unless `allow_infeasible`), \
+                 lat/lon farther than 100 km from home, a line shorter than 0.01 m, sample \
+                 times that do not increase, and a circle with both or neither of \
+                 `period_s` and `speed_m_s`."
+                    .into(),
+            );
+            RefOr::T(Schema::OneOf(one))
+        }
+    }
+
+    impl ToSchema for TrajectorySpec {
+        fn schemas(schemas: &mut Vec<(String, RefOr<Schema>)>) {
+            // The kinds are inlined above; what they refer to is listed.
+            BowSpec::schemas(schemas);
+            CircleSpec::schemas(schemas);
+            LissajousSpec::schemas(schemas);
+            LineSpec::schemas(schemas);
+            WaypointsSpec::schemas(schemas);
+            SamplesSpec::schemas(schemas);
+        }
+    }
 }
 
 /// A built reference with its peak demand.
