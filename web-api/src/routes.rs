@@ -443,10 +443,14 @@ pub async fn list_runs(State(s): State<AppState>) -> Result<Json<Vec<RunInfo>>, 
 }
 
 /// One file of a run: CSV, .tlog, SVG, JSON. Names are plain names only:
-/// anything else (`..`, `/`, a leading dot) is a 400.
+/// anything else (`..`, `/`, a leading dot) is a 400. The `pattern` of both
+/// path parameters is `runs::check_plain_name`'s rule (a router test holds
+/// the two together).
 #[utoipa::path(get, path = "/api/runs/{id}/{file}", tag = "runs",
-    params(("id" = String, Path, description = "Run id (folder name)"),
-        ("file" = String, Path, description = "File name, e.g. run.csv")),
+    params(("id" = String, Path, description = "Run id (folder name)",
+            pattern = "^[A-Za-z0-9_-][A-Za-z0-9._-]{0,127}$"),
+        ("file" = String, Path, description = "File name, e.g. run.csv",
+            pattern = "^[A-Za-z0-9_-][A-Za-z0-9._-]{0,127}$")),
     responses(
         (status = 200, description = "The file", content(
             (String = "text/csv"), (Vec<u8> = "application/octet-stream"),

@@ -892,6 +892,53 @@ async fn runs_are_listed_and_files_served_with_their_type() {
     assert_eq!(r.bytes, [0xfd, 1, 2, 3]);
 }
 
+#[test]
+fn run_name_pattern_of_the_document_is_the_servers_rule() {
+    // schemathesis generates path parameters from the pattern: names it may
+    // send must be exactly the names the server takes.
+    let doc = serde_json::to_value(web_api::openapi()).unwrap();
+    let params = doc["paths"]["/api/runs/{id}/{file}"]["get"]["parameters"]
+        .as_array()
+        .unwrap();
+    let long = "a".repeat(128);
+    let too_long = "a".repeat(129);
+    let names = [
+        "run.csv",
+        RUN,
+        "a",
+        "_x",
+        "-x",
+        "x..y",
+        "..",
+        ".",
+        ".hidden",
+        "a/b",
+        "a\\b",
+        "",
+        "a b",
+        "run%2Ecsv",
+        "é",
+        "x\n",
+        &long,
+        &too_long,
+    ];
+    for p in params {
+        let field = p["name"].as_str().unwrap();
+        let pattern = p["schema"]["pattern"]
+            .as_str()
+            .unwrap_or_else(|| panic!("{field} has no pattern: {p}"));
+        let re = regex::Regex::new(pattern).unwrap();
+        let field: &'static str = if field == "id" { "id" } else { "file" };
+        for n in names {
+            assert_eq!(
+                re.is_match(n),
+                web_api::runs::check_plain_name(field, n).is_ok(),
+                "{field} {n:?} against {pattern}"
+            );
+        }
+    }
+}
+
 #[tokio::test]
 async fn path_traversal_is_refused() {
     let f = fixture();
