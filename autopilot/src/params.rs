@@ -17,7 +17,8 @@
 //! [observer]                      # OBS_*: enable, alpha_u, alpha_v, alpha_r, current_gain_per_s
 //! [los_pid]                       # LOS_*: see LosPidGains
 //! [mission]                       # wp_speed_m_s, wp_accel_m_s2, wp_radius_m, speed_max_m_s
-//! [failsafe]                      # gcs_enable, action, timeout_s, ekf_thresh_m, board_timeout_s
+//! [failsafe]                      # gcs_enable, action, timeout_s, ekf_thresh_m, board_timeout_s,
+//!                                 #   batt_low_volt_v, batt_low_timer_s, batt_fs_low_act
 //! [fence]                         # enable, action, margin_m
 //! [nav]                           # NAV_*: dr_max_std_m, align_thrust_frac
 //! ```
@@ -263,6 +264,15 @@ pub struct FailsafeParams {
     pub ekf_thresh_m: f64,
     /// FS_BOARD_TMO: motor/sensor board silence before motors go neutral, s, [0.05, 10].
     pub board_timeout_s: f64,
+    /// BATT_LOW_VOLT: the board's battery voltage below which (for
+    /// BATT_LOW_TIMER) the low-battery failsafe triggers, V, [0, 100]; 0 off.
+    pub batt_low_volt_v: f64,
+    /// BATT_LOW_TIMER: how long the voltage must stay below BATT_LOW_VOLT
+    /// (thrust sags it for moments), s, [0, 120].
+    pub batt_low_timer_s: f64,
+    /// BATT_FS_LOW_ACT: action of the low-battery failsafe (ArduPilot
+    /// Rover's numbering: 0 none, 1 RTL, 2 Hold).
+    pub batt_fs_low_act: FailsafeAction,
 }
 
 impl Default for FailsafeParams {
@@ -273,6 +283,9 @@ impl Default for FailsafeParams {
             timeout_s: 5.0,
             ekf_thresh_m: 2.0,
             board_timeout_s: 0.5,
+            batt_low_volt_v: 0.0,
+            batt_low_timer_s: 10.0,
+            batt_fs_low_act: FailsafeAction::None,
         }
     }
 }
@@ -940,6 +953,37 @@ static TABLE: &[Entry] = &[
         "Board silence before motors go neutral",
         |p| p.failsafe.board_timeout_s
     ),
+    float!(
+        "BATT_LOW_VOLT",
+        "failsafe.batt_low_volt_v",
+        "V",
+        0.0,
+        100.0,
+        0.0,
+        "Battery voltage for the low-battery failsafe (0 off)",
+        |p| p.failsafe.batt_low_volt_v
+    ),
+    float!(
+        "BATT_LOW_TIMER",
+        "failsafe.batt_low_timer_s",
+        "s",
+        0.0,
+        120.0,
+        10.0,
+        "Time below BATT_LOW_VOLT before the failsafe",
+        |p| p.failsafe.batt_low_timer_s
+    ),
+    Entry {
+        spec: enum_spec(
+            "BATT_FS_LOW_ACT",
+            "failsafe.batt_fs_low_act",
+            2.0,
+            0.0,
+            "Low-battery failsafe action: 0 none, 1 RTL, 2 Hold",
+        ),
+        get: |p| fs_to(p.failsafe.batt_fs_low_act),
+        set: |p, v| p.failsafe.batt_fs_low_act = fs_from(v),
+    },
     flag!(
         "FENCE_ENABLE",
         "fence.enable",
@@ -1467,6 +1511,9 @@ mod tests {
             "FS_TIMEOUT",
             "FS_EKF_THRESH",
             "FS_BOARD_TMO",
+            "BATT_LOW_VOLT",
+            "BATT_LOW_TIMER",
+            "BATT_FS_LOW_ACT",
             "FENCE_ENABLE",
             "FENCE_ACTION",
             "FENCE_MARGIN",

@@ -26,9 +26,10 @@ use std::time::{Duration, Instant};
 
 use autopilot::geo::{self, GeoError, GeoPoint};
 use mavlink::dialects::common::{
-    ACTUATOR_OUTPUT_STATUS_DATA, GPS_INPUT_DATA, GpsFixType, GpsInputIgnoreFlags, HEARTBEAT_DATA,
-    HIGHRES_IMU_DATA, HighresImuUpdatedFlags, MavAutopilot, MavMessage, MavModeFlag, MavState,
-    MavType, SET_ACTUATOR_CONTROL_TARGET_DATA,
+    ACTUATOR_OUTPUT_STATUS_DATA, AUTOPILOT_VERSION_DATA, BATTERY_STATUS_DATA, GPS_INPUT_DATA,
+    GpsFixType, GpsInputIgnoreFlags, HEARTBEAT_DATA, HIGHRES_IMU_DATA, HighresImuUpdatedFlags,
+    MavAutopilot, MavMessage, MavModeFlag, MavProtocolCapability, MavSeverity, MavState, MavType,
+    SET_ACTUATOR_CONTROL_TARGET_DATA, STATUSTEXT_DATA,
 };
 use mavlink::{MavHeader, MavlinkVersion};
 
@@ -54,6 +55,150 @@ pub const BOARD_NEUTRAL_TIMEOUT_MS: u64 = 300;
 pub const LEFT_INDEX: usize = 0;
 /// Index of the right (starboard, F2) thruster in `controls` and `actuator`.
 pub const RIGHT_INDEX: usize = 1;
+/// The board protocol this autopilot speaks, (major, minor, patch). A board
+/// reporting another major is refused (motors neutral); minors are compatible.
+pub const PROTOCOL_VERSION: (u8, u8, u8) = (1, 1, 0);
+/// Prefix of the board's STATUSTEXT when forwarded to ground stations.
+pub const BOARD_TEXT_PREFIX: &str = "board: ";
+
+/// A version as AUTOPILOT_VERSION carries it: major << 24 | minor << 16 |
+/// patch << 8 | type (255 = FIRMWARE_VERSION_TYPE_OFFICIAL).
+pub fn version_word((major, minor, patch): (u8, u8, u8)) -> u32 {
+    u32::from(major) << 24 | u32::from(minor) << 16 | u32::from(patch) << 8 | 0xFF
+}
+
+/// (major, minor, patch) of a [`version_word`].
+pub fn version_parts(w: u32) -> (u8, u8, u8) {
+    ((w >> 24) as u8, (w >> 16) as u8, (w >> 8) as u8)
+}
+
+/// What the board says about itself at boot (AUTOPILOT_VERSION).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct BoardVersion {
+    /// Board protocol version (`middleware_sw_version`).
+    pub protocol: (u8, u8, u8),
+    /// Board firmware version (`flight_sw_version`).
+    pub firmware: (u8, u8, u8),
+    /// Hardware revision (`board_version`).
+    pub hardware: u32,
+    /// Unique id of the MCU (`uid`).
+    pub uid: u64,
+}
+
+impl BoardVersion {
+    /// True when the autopilot can drive this board: the same protocol major.
+    pub fn compatible(&self) -> bool {
+        self.protocol.0 == PROTOCOL_VERSION.0
+    }
+}
+
+impl std::fmt::Display for BoardVersion {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let (a, b, c) = self.protocol;
+        let (x, y, z) = self.firmware;
+        write!(
+            f,
+            "protocol {a}.{b}.{c}, firmware {x}.{y}.{z}, hardware {}, uid {:016x}",
+            self.hardware, self.uid
+        )
+    }
+}
+
+/// AUTOPILOT_VERSION from the board to its version.
+pub fn decode_version(m: &AUTOPILOT_VERSION_DATA) -> BoardVersion {
+    BoardVersion {
+        protocol: version_parts(m.middleware_sw_version),
+        firmware: version_parts(m.flight_sw_version),
+        hardware: m.board_version,
+        uid: m.uid,
+    }
+}
+
+/// The AUTOPILOT_VERSION a board sends at boot (and once a second after its HEARTBEAT).
+pub fn board_version_message(v: &BoardVersion) -> MavMessage {
+    MavMessage::AUTOPILOT_VERSION(AUTOPILOT_VERSION_DATA {
+        capabilities: MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_MAVLINK2,
+        uid: v.uid,
+        flight_sw_version: version_word(v.firmware),
+        middleware_sw_version: version_word(v.protocol),
+        os_sw_version: 0,
+        board_version: v.hardware,
+        vendor_id: 0,
+        product_id: 0,
+        flight_custom_version: [0; 8],
+        middleware_custom_version: [0; 8],
+        os_custom_version: [0; 8],
+        uid2: [0; 18],
+    })
+}
+
+/// A text message from the board (STATUSTEXT), to forward to ground stations.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BoardText {
+    /// MAVLink severity.
+    pub severity: MavSeverity,
+    /// The text (up to the first NUL; invalid UTF-8 replaced).
+    pub text: String,
+}
+
+/// STATUSTEXT to text (one 50-byte chunk; the board keeps its texts that short).
+pub fn decode_text(m: &STATUSTEXT_DATA) -> BoardText {
+    let raw: &[u8] = &m.text[..];
+    let end = raw.iter().position(|&b| b == 0).unwrap_or(raw.len());
+    BoardText {
+        severity: m.severity,
+        text: String::from_utf8_lossy(&raw[..end]).into_owned(),
+    }
+}
+
+/// The board's battery monitor (BATTERY_STATUS), SI units.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BatteryReading {
+    /// Pack voltage, V (sum of the cell voltages reported).
+    pub voltage_v: f64,
+    /// Current drawn, A (`None`: not measured).
+    pub current_a: Option<f64>,
+    /// Charge consumed since boot, mAh (`None`: not measured).
+    pub consumed_mah: Option<f64>,
+    /// State of charge, % (`None`: not estimated).
+    pub remaining_pct: Option<u8>,
+}
+
+/// BATTERY_STATUS to a reading: `voltages[0]` must be set (not u16::MAX);
+/// further cells (not u16::MAX) add up, as the message defines.
+pub fn decode_battery(m: &BATTERY_STATUS_DATA) -> Result<BatteryReading, BoardError> {
+    const MSG: &str = "BATTERY_STATUS";
+    if m.voltages[0] == u16::MAX {
+        return Err(BoardError::MissingField {
+            message: MSG,
+            field: "voltages[0]",
+        });
+    }
+    let mv: u32 = m
+        .voltages
+        .iter()
+        .take_while(|&&v| v != u16::MAX)
+        .map(|&v| u32::from(v))
+        .sum();
+    let remaining_pct = match m.battery_remaining {
+        -1 => None,
+        p @ 0..=100 => Some(p as u8),
+        p => {
+            return Err(BoardError::OutOfRange {
+                message: MSG,
+                field: "battery_remaining",
+                value: f64::from(p),
+                reason: "must be -1 (unknown) or 0..=100 %",
+            });
+        }
+    };
+    Ok(BatteryReading {
+        voltage_v: f64::from(mv) * 1e-3,
+        current_a: (m.current_battery != -1).then(|| f64::from(m.current_battery) * 0.01),
+        consumed_mah: (m.current_consumed != -1).then(|| f64::from(m.current_consumed)),
+        remaining_pct,
+    })
+}
 
 /// Everything that can be wrong with a board message or a link address.
 #[derive(Debug, Clone, PartialEq, Error)]
@@ -243,8 +388,9 @@ pub struct AppliedThrust {
 /// Board's own status from its HEARTBEAT.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct BoardStatus {
-    /// The board believes it is armed (SAFETY_ARMED in base_mode).
-    pub armed: bool,
+    /// The hardware kill switch is closed: the board lets the thrusters run
+    /// when the autopilot arms (SAFETY_ARMED in the board's base_mode).
+    pub kill_switch_closed: bool,
     /// The board reports MAV_STATE_CRITICAL or MAV_STATE_EMERGENCY (e.g. motor fault).
     pub fault: bool,
 }
@@ -586,6 +732,12 @@ pub enum BoardEvent {
     Applied(AppliedThrust),
     /// The board's heartbeat.
     Heartbeat(BoardStatus),
+    /// The board's AUTOPILOT_VERSION (the handshake).
+    Version(BoardVersion),
+    /// A STATUSTEXT from the board.
+    Text(BoardText),
+    /// The board's battery monitor.
+    Battery(BatteryReading),
 }
 
 /// Counters of the board link, shared with whoever wants to report them.
@@ -980,8 +1132,11 @@ fn to_event(frame: Frame, home: &GeoPoint, now: Instant, stats: &BoardStats) -> 
         MavMessage::ACTUATOR_OUTPUT_STATUS(m) => {
             decode_applied(m).map(|x| Some(BoardEvent::Applied(x)))
         }
+        MavMessage::AUTOPILOT_VERSION(m) => Ok(Some(BoardEvent::Version(decode_version(m)))),
+        MavMessage::STATUSTEXT(m) => Ok(Some(BoardEvent::Text(decode_text(m)))),
+        MavMessage::BATTERY_STATUS(m) => decode_battery(m).map(|b| Some(BoardEvent::Battery(b))),
         MavMessage::HEARTBEAT(h) => Ok(Some(BoardEvent::Heartbeat(BoardStatus {
-            armed: h
+            kill_switch_closed: h
                 .base_mode
                 .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED),
             fault: matches!(
@@ -1107,6 +1262,84 @@ mod tests {
         m.zgyro = f32::NAN;
         let e = decode_imu(&m).unwrap_err();
         assert!(matches!(e, BoardError::NotFinite { field: "zgyro", .. }));
+    }
+
+    #[test]
+    fn version_handshake_encodes_and_refuses_another_major() {
+        assert_eq!(version_word((1, 1, 0)), 0x0101_00FF);
+        let v = BoardVersion {
+            protocol: PROTOCOL_VERSION,
+            firmware: (3, 2, 1),
+            hardware: 7,
+            uid: 42,
+        };
+        let MavMessage::AUTOPILOT_VERSION(m) = board_version_message(&v) else {
+            unreachable!()
+        };
+        assert_eq!(decode_version(&m), v);
+        assert!(v.compatible());
+        let minor = BoardVersion {
+            protocol: (PROTOCOL_VERSION.0, PROTOCOL_VERSION.1 + 3, 9),
+            ..v
+        };
+        assert!(minor.compatible(), "another minor is compatible");
+        let major = BoardVersion {
+            protocol: (PROTOCOL_VERSION.0 + 1, 0, 0),
+            ..v
+        };
+        assert!(!major.compatible());
+    }
+
+    #[test]
+    fn battery_status_decodes_the_pack_and_refuses_nonsense() {
+        let mut m = BATTERY_STATUS_DATA {
+            voltages: [u16::MAX; 10],
+            current_battery: 1234,
+            current_consumed: 500,
+            battery_remaining: 80,
+            ..Default::default()
+        };
+        assert!(matches!(
+            decode_battery(&m),
+            Err(BoardError::MissingField { .. })
+        ));
+        // A 96 V pack: cell 0 saturates at 65534 mV, the rest in cell 1.
+        m.voltages[0] = 65_534;
+        m.voltages[1] = 30_466;
+        let b = decode_battery(&m).unwrap();
+        assert!((b.voltage_v - 96.0).abs() < 1e-9);
+        assert_eq!(b.current_a, Some(12.34));
+        assert_eq!(b.consumed_mah, Some(500.0));
+        assert_eq!(b.remaining_pct, Some(80));
+        m.current_battery = -1;
+        m.current_consumed = -1;
+        m.battery_remaining = -1;
+        let b = decode_battery(&m).unwrap();
+        assert_eq!(
+            (b.current_a, b.consumed_mah, b.remaining_pct),
+            (None, None, None)
+        );
+        m.battery_remaining = 101;
+        assert!(matches!(
+            decode_battery(&m),
+            Err(BoardError::OutOfRange {
+                field: "battery_remaining",
+                ..
+            })
+        ));
+    }
+
+    #[test]
+    fn board_statustext_stops_at_the_first_nul() {
+        let mut t = [0u8; 50];
+        t[..5].copy_from_slice(b"hello");
+        let m = STATUSTEXT_DATA {
+            severity: MavSeverity::MAV_SEVERITY_WARNING,
+            text: t.into(),
+            id: 0,
+            chunk_seq: 0,
+        };
+        assert_eq!(decode_text(&m).text, "hello");
     }
 
     #[test]

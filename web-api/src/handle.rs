@@ -112,6 +112,7 @@ fn failsafe_names(v: &Vehicle) -> Vec<String> {
         (f.ekf, "estimate_uncertain"),
         (f.fence, "geofence"),
         (f.collision, "collision"),
+        (f.battery, "battery_low"),
     ]
     .into_iter()
     .filter(|(on, _)| *on)

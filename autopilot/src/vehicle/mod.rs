@@ -176,6 +176,24 @@ pub struct Observation {
     pub hd_j: Option<f64>,
     /// The plant (SITL) or a bumper reported a collision with the shore this tick.
     pub collision: bool,
+    /// The board's hardware kill switch: `Some(true)` closed (thrusters may
+    /// run), `Some(false)` open (the board keeps them stopped), `None` not reported.
+    pub kill_switch: Option<bool>,
+    /// The board's battery monitor (`None`: not reported).
+    pub battery: Option<Battery>,
+}
+
+/// The battery as the board measures it.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Battery {
+    /// Pack voltage, V.
+    pub voltage_v: f64,
+    /// Current drawn, A (`None`: not measured).
+    pub current_a: Option<f64>,
+    /// Charge consumed, mAh (`None`: not measured).
+    pub consumed_mah: Option<f64>,
+    /// State of charge, % (`None`: not estimated).
+    pub remaining_pct: Option<u8>,
 }
 
 /// Active failsafes, each a reason the vehicle left its commanded behaviour.
@@ -193,12 +211,20 @@ pub struct Failsafes {
     pub fence: bool,
     /// Collided with the shore.
     pub collision: bool,
+    /// Battery below BATT_LOW_VOLT for BATT_LOW_TIMER (latched while armed).
+    pub battery: bool,
 }
 
 impl Failsafes {
     /// True when any failsafe is active.
     pub fn any(&self) -> bool {
-        self.gcs || self.board || self.sensors || self.ekf || self.fence || self.collision
+        self.gcs
+            || self.board
+            || self.sensors
+            || self.ekf
+            || self.fence
+            || self.collision
+            || self.battery
     }
 }
 
@@ -433,6 +459,10 @@ pub struct Vehicle {
     /// This tick's open-loop command of `ident`.
     #[serde(default)]
     ident_command: Option<IdentCommand>,
+    /// Since when the battery has been below BATT_LOW_VOLT, s.
+    batt_low_since_s: Option<f64>,
+    /// The kill-switch state last reported (for the change messages).
+    kill_switch_seen: Option<bool>,
 }
 
 fn yes() -> bool {
@@ -472,6 +502,8 @@ impl Vehicle {
             mission_version: 0,
             ident: None,
             ident_command: None,
+            batt_low_since_s: None,
+            kill_switch_seen: None,
         }
     }
 
@@ -485,6 +517,12 @@ impl Vehicle {
                 text: text.into(),
             },
         );
+    }
+
+    /// Forwards a text from the motor/sensor board to the ground stations,
+    /// prefixed `board: `.
+    pub fn board_text(&mut self, t_s: f64, severity: Severity, text: &str) {
+        self.say(t_s, severity, format!("board: {text}"));
     }
 
     /// Current mode.
@@ -625,6 +663,19 @@ impl Vehicle {
         }
         if !obs.board_alive {
             return Some("board not responding".into());
+        }
+        if obs.kill_switch == Some(false) {
+            return Some("kill switch off (the board keeps the thrusters stopped)".into());
+        }
+        let low = self.params.failsafe.batt_low_volt_v;
+        if let Some(b) = obs.battery
+            && low > 0.0
+            && b.voltage_v < low
+        {
+            return Some(format!(
+                "battery {:.2} V below BATT_LOW_VOLT {low:.2} V",
+                b.voltage_v
+            ));
         }
         if !obs.nav.imu_ok() {
             return Some("IMU not healthy".into());
@@ -1183,7 +1234,7 @@ impl Vehicle {
                 imu: o.nav.imu_ok(),
                 gnss: o.nav.gnss_ok(),
                 estimator: o.nav.usable() && !self.failsafes.ekf,
-                motors: o.board_alive,
+                motors: o.board_alive && o.kill_switch != Some(false),
                 fence_enabled: self.params.fence.enable,
                 fence_ok: !self.failsafes.fence,
                 prearm_ok: prearm_failure.is_none(),
@@ -1243,6 +1294,22 @@ impl Vehicle {
     fn update_failsafes(&mut self, t_s: f64) {
         let o = self.telemetry.observation;
         let pos = o.estimate.map(|s| s.position());
+        let before = self.kill_switch_seen;
+        if o.kill_switch.is_some() && o.kill_switch != before {
+            self.kill_switch_seen = o.kill_switch;
+            match o.kill_switch {
+                Some(false) => self.say(
+                    t_s,
+                    Severity::Critical,
+                    "Kill switch off: the board keeps the thrusters stopped",
+                ),
+                _ if before.is_some() => {
+                    self.say(t_s, Severity::Notice, "Kill switch on: thrusters enabled")
+                }
+                _ => {}
+            }
+        }
+        self.update_battery_failsafe(t_s);
 
         // Board lost: motors neutral at once (reference_at is None), then HOLD.
         let board = !o.board_alive;
@@ -1366,6 +1433,45 @@ impl Vehicle {
             && (!self.armed || self.mode != Mode::Hold)
         {
             self.failsafes.collision = false;
+        }
+    }
+
+    /// Low battery (ArduPilot's BATT_LOW_VOLT, BATT_LOW_TIMER,
+    /// BATT_FS_LOW_ACT): below the voltage for the timer's length. Latched
+    /// while armed: the voltage recovers as soon as the thrust (and its sag)
+    /// stops, which must not flap the failsafe.
+    fn update_battery_failsafe(&mut self, t_s: f64) {
+        let fs = self.params.failsafe;
+        let volts = self.telemetry.observation.battery.map(|b| b.voltage_v);
+        let low_now = fs.batt_low_volt_v > 0.0 && volts.is_some_and(|v| v < fs.batt_low_volt_v);
+        if low_now {
+            self.batt_low_since_s.get_or_insert(t_s);
+        } else {
+            self.batt_low_since_s = None;
+        }
+        let low = self
+            .batt_low_since_s
+            .is_some_and(|t0| t_s - t0 >= fs.batt_low_timer_s);
+        if low && !self.failsafes.battery {
+            self.failsafes.battery = true;
+            let what = format!(
+                "battery low {:.2} V < BATT_LOW_VOLT {:.2} V",
+                volts.unwrap_or(f64::NAN),
+                fs.batt_low_volt_v
+            );
+            if self.armed {
+                let action = match fs.batt_fs_low_act {
+                    FailsafeAction::None => None,
+                    FailsafeAction::Rtl => Some(Mode::Rtl),
+                    FailsafeAction::Hold => Some(Mode::Hold),
+                };
+                self.failsafe_action(t_s, &what, action);
+            } else {
+                self.say(t_s, Severity::Critical, format!("Failsafe: {what}"));
+            }
+        } else if self.failsafes.battery && !low_now && !self.armed {
+            self.failsafes.battery = false;
+            self.say(t_s, Severity::Info, "Battery failsafe cleared");
         }
     }
 

@@ -718,3 +718,103 @@ fn a_lost_gcs_with_report_only_still_stops_ident() {
         "open loop never outlives a failsafe"
     );
 }
+
+fn on_battery(volts: f64) -> Observation {
+    Observation {
+        battery: Some(Battery {
+            voltage_v: volts,
+            current_a: Some(10.0),
+            consumed_mah: None,
+            remaining_pct: Some(20),
+        }),
+        ..healthy_at(0.0, 0.0)
+    }
+}
+
+#[test]
+fn low_battery_failsafe_waits_for_the_timer_holds_and_stays_latched_while_armed() {
+    let mut v = vehicle();
+    v.param_set(0.0, "BATT_LOW_VOLT", 22.0).unwrap();
+    v.param_set(0.0, "BATT_LOW_TIMER", 2.0).unwrap();
+    v.param_set(0.0, "BATT_FS_LOW_ACT", 2.0).unwrap(); // Hold
+    v.observe(0.0, &on_battery(25.0));
+    v.arm(0.0, false).unwrap();
+    v.set_mode(0.0, Mode::Loiter).unwrap();
+    // A sag below the threshold shorter than the timer is not a failsafe.
+    v.observe(1.0, &on_battery(21.5));
+    v.observe(2.9, &on_battery(21.5));
+    v.observe(3.0, &on_battery(23.0));
+    assert!(!v.failsafes().battery);
+    v.observe(4.0, &on_battery(21.8));
+    v.observe(5.9, &on_battery(21.8));
+    assert!(!v.failsafes().battery, "1.9 s below: not yet");
+    v.observe(6.0, &on_battery(21.8));
+    assert!(v.failsafes().battery, "2 s below BATT_LOW_VOLT");
+    assert_eq!(v.mode(), Mode::Hold);
+    assert!(
+        texts(&v)
+            .iter()
+            .any(|t| t.contains("battery low 21.80 V") && t.contains("HOLD")),
+        "{:?}",
+        texts(&v)
+    );
+    // The thrust stops, the voltage recovers: still latched while armed.
+    v.observe(7.0, &on_battery(23.5));
+    assert!(v.failsafes().battery);
+    v.disarm(7.0, false).unwrap();
+    v.observe(7.1, &on_battery(23.5));
+    assert!(
+        !v.failsafes().battery,
+        "cleared once disarmed with the voltage back"
+    );
+    // Arming below the threshold is refused.
+    v.observe(8.0, &on_battery(21.0));
+    let e = v.arm(8.0, false).unwrap_err();
+    assert!(e.to_string().contains("below BATT_LOW_VOLT"), "{e}");
+}
+
+#[test]
+fn battery_failsafe_is_off_with_batt_low_volt_zero_and_none_reports_only() {
+    let mut v = vehicle();
+    v.arm(0.0, false).unwrap();
+    v.set_mode(0.0, Mode::Loiter).unwrap();
+    v.observe(0.0, &on_battery(1.0));
+    v.observe(60.0, &on_battery(1.0));
+    assert!(
+        !v.failsafes().battery,
+        "BATT_LOW_VOLT 0 is off (the default)"
+    );
+    v.param_set(60.0, "BATT_LOW_VOLT", 22.0).unwrap();
+    v.observe(61.0, &on_battery(1.0));
+    v.observe(72.0, &on_battery(1.0));
+    assert!(v.failsafes().battery);
+    assert_eq!(
+        v.mode(),
+        Mode::Loiter,
+        "BATT_FS_LOW_ACT 0 (default): report only"
+    );
+}
+
+#[test]
+fn kill_switch_open_refuses_arming_and_is_announced() {
+    let mut v = vehicle();
+    let closed = Observation {
+        kill_switch: Some(true),
+        ..healthy_at(0.0, 0.0)
+    };
+    let open = Observation {
+        kill_switch: Some(false),
+        ..healthy_at(0.0, 0.0)
+    };
+    v.observe(0.0, &closed);
+    assert!(v.status().sensors.motors);
+    v.observe(1.0, &open);
+    assert!(!v.status().sensors.motors);
+    let e = v.arm(1.0, false).unwrap_err();
+    assert!(e.to_string().contains("kill switch off"), "{e}");
+    v.observe(2.0, &closed);
+    v.arm(2.0, false).unwrap();
+    let t = texts(&v);
+    assert!(t.iter().any(|t| t.starts_with("Kill switch off")), "{t:?}");
+    assert!(t.iter().any(|t| t.starts_with("Kill switch on")), "{t:?}");
+}

@@ -22,17 +22,19 @@ use std::time::Duration;
 
 use autopilot::geo::{GeoPoint, to_global};
 use mavlink::dialects::common::{
-    ACTUATOR_OUTPUT_STATUS_DATA, GPS_INPUT_DATA, GpsFixType, GpsInputIgnoreFlags, HEARTBEAT_DATA,
-    HIGHRES_IMU_DATA, HighresImuUpdatedFlags, MavAutopilot, MavMessage, MavModeFlag, MavState,
-    MavType,
+    ACTUATOR_OUTPUT_STATUS_DATA, BATTERY_STATUS_DATA, GPS_INPUT_DATA, GpsFixType,
+    GpsInputIgnoreFlags, HEARTBEAT_DATA, HIGHRES_IMU_DATA, HighresImuUpdatedFlags, MavAutopilot,
+    MavBatteryChargeState, MavBatteryFault, MavBatteryFunction, MavBatteryMode, MavBatteryType,
+    MavMessage, MavModeFlag, MavSeverity, MavState, MavType, STATUSTEXT_DATA,
 };
 use mavlink_bridge::board::{
-    self, ACTUATOR_GROUP, BOARD_COMPONENT_ID, BOARD_NEUTRAL_TIMEOUT_MS, LEFT_INDEX, RIGHT_INDEX,
-    command_to_thrust,
+    self, ACTUATOR_GROUP, BOARD_COMPONENT_ID, BOARD_NEUTRAL_TIMEOUT_MS, BoardVersion, LEFT_INDEX,
+    PROTOCOL_VERSION, RIGHT_INDEX, command_to_thrust,
 };
 use mavlink_bridge::codec::{FrameDecoder, encode_v1, encode_v2};
 use mavlink_bridge::gcs::SYSTEM_ID;
 use physics::{BodyState, Plant, WorldConfig};
+use serde::Deserialize;
 use thiserror::Error;
 use tokio::io::unix::AsyncFd;
 use tokio::sync::{mpsc, watch};
@@ -83,6 +85,142 @@ pub enum EmulatorTransport {
     },
 }
 
+/// The board's battery: a Li-ion pack whose open-circuit voltage follows
+/// its state of charge, sagging by its internal resistance under the
+/// thrusters' current (electrical power per thruster ~ |T|^1.5, momentum
+/// theory; Fossen 2021, sec. 9.1) plus the electronics' hotel load.
+/// `[sitl.battery]` in the configuration file.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BatteryModel {
+    /// Cells in series (Li-ion, 4.18 V full, 3.0 V empty).
+    pub cells: u32,
+    /// Capacity, Ah.
+    pub capacity_ah: f64,
+    /// Internal resistance of the pack, ohm.
+    pub internal_resistance_ohm: f64,
+    /// Current of the electronics, A.
+    pub hotel_current_a: f64,
+    /// Electrical power of one thruster at full forward thrust, W.
+    pub thruster_power_full_w: f64,
+    /// State of charge at start, 0..1.
+    pub initial_soc: f64,
+}
+
+impl Default for BatteryModel {
+    /// 7S 40 Ah: 29.3 V full, 25.8 V at half charge; 1.2 kW at full thrust on both sides.
+    fn default() -> Self {
+        Self {
+            cells: 7,
+            capacity_ah: 40.0,
+            internal_resistance_ohm: 0.04,
+            hotel_current_a: 1.5,
+            thruster_power_full_w: 600.0,
+            initial_soc: 1.0,
+        }
+    }
+}
+
+impl BatteryModel {
+    /// Checks the ranges; the message names the field.
+    pub fn validate(&self) -> Result<(), String> {
+        let bad = |f: &str, r: &str| Err(format!("battery.{f}: {r}"));
+        if !(1..=30).contains(&self.cells) {
+            return bad("cells", "must be 1..=30");
+        }
+        for (f, v, lo, hi) in [
+            ("capacity_ah", self.capacity_ah, 1e-4, 1e4),
+            (
+                "internal_resistance_ohm",
+                self.internal_resistance_ohm,
+                0.0,
+                10.0,
+            ),
+            ("hotel_current_a", self.hotel_current_a, 0.0, 1e3),
+            (
+                "thruster_power_full_w",
+                self.thruster_power_full_w,
+                0.0,
+                1e5,
+            ),
+            ("initial_soc", self.initial_soc, 0.0, 1.0),
+        ] {
+            if !(v.is_finite() && (lo..=hi).contains(&v)) {
+                return bad(f, &format!("{v} is outside [{lo}, {hi}]"));
+            }
+        }
+        Ok(())
+    }
+
+    /// Open-circuit voltage of one Li-ion cell at state of charge `soc` (0..1), V.
+    pub fn cell_ocv(soc: f64) -> f64 {
+        const T: [(f64, f64); 8] = [
+            (0.0, 3.0),
+            (0.05, 3.3),
+            (0.1, 3.45),
+            (0.2, 3.55),
+            (0.4, 3.68),
+            (0.6, 3.82),
+            (0.8, 3.98),
+            (1.0, 4.18),
+        ];
+        let s = soc.clamp(0.0, 1.0);
+        for w in T.windows(2) {
+            let ((s0, v0), (s1, v1)) = (w[0], w[1]);
+            if s <= s1 {
+                return v0 + (v1 - v0) * (s - s0) / (s1 - s0);
+            }
+        }
+        T[T.len() - 1].1
+    }
+}
+
+/// The battery's state.
+#[derive(Debug, Clone, Copy)]
+pub struct BatteryState {
+    /// State of charge, 0..1.
+    pub soc: f64,
+    /// Charge drawn since start, mAh.
+    pub consumed_mah: f64,
+    /// Terminal voltage, V.
+    pub voltage_v: f64,
+    /// Current drawn, A.
+    pub current_a: f64,
+}
+
+impl BatteryState {
+    /// A pack at the model's initial charge, with the hotel load on.
+    pub fn new(m: &BatteryModel) -> Self {
+        let ocv = f64::from(m.cells) * BatteryModel::cell_ocv(m.initial_soc);
+        Self {
+            soc: m.initial_soc,
+            consumed_mah: 0.0,
+            voltage_v: ocv - m.hotel_current_a * m.internal_resistance_ohm,
+            current_a: m.hotel_current_a,
+        }
+    }
+
+    /// One step of `dt_s` with thrusts `applied_n` of forward maximum `fwd_max_n`.
+    pub fn step(&mut self, m: &BatteryModel, applied_n: [f64; 2], fwd_max_n: f64, dt_s: f64) {
+        let power_w: f64 = applied_n
+            .iter()
+            .map(|t| m.thruster_power_full_w * (t.abs() / fwd_max_n.max(1e-9)).powf(1.5))
+            .sum();
+        let ocv = f64::from(m.cells) * BatteryModel::cell_ocv(self.soc);
+        // I = hotel + P / V_terminal, V_terminal = OCV - I R: two fixed-point passes.
+        let mut i = m.hotel_current_a + power_w / ocv.max(1.0);
+        for _ in 0..2 {
+            let v = (ocv - i * m.internal_resistance_ohm).max(0.5 * ocv);
+            i = m.hotel_current_a + power_w / v;
+        }
+        self.current_a = i;
+        self.voltage_v = (ocv - i * m.internal_resistance_ohm).max(0.0);
+        let ah = i * dt_s / 3600.0;
+        self.consumed_mah += ah * 1e3;
+        self.soc = (self.soc - ah / m.capacity_ah).max(0.0);
+    }
+}
+
 /// Everything the emulator is built from.
 #[derive(Debug, Clone)]
 pub struct EmulatorConfig {
@@ -110,6 +248,21 @@ pub struct EmulatorConfig {
     pub gnss_h_acc_m: f64,
     /// Receives every truth row, one per step (for the CSV log).
     pub truth: Option<mpsc::UnboundedSender<TruthRow>>,
+    /// The battery the board monitors.
+    pub battery: BatteryModel,
+    /// What the board reports in its handshake (protocol: the board
+    /// protocol, [`PROTOCOL_VERSION`] unless a test wants a mismatch).
+    pub version: BoardVersion,
+}
+
+/// The emulated board's handshake: this protocol, firmware 1.1.0.
+pub fn emulated_board_version() -> BoardVersion {
+    BoardVersion {
+        protocol: PROTOCOL_VERSION,
+        firmware: (1, 1, 0),
+        hardware: 1,
+        uid: 0x5553_5642_0000_0001,
+    }
 }
 
 /// One row of the plant's truth, once per step.
@@ -144,18 +297,27 @@ pub struct EmulatorStats {
     pub bad_frames: AtomicU64,
     /// Times the link was unplugged.
     pub unplugs: AtomicU64,
+    /// Board resets (clock restarted at 0, command state cleared).
+    pub resets: AtomicU64,
+    /// Battery voltage now, mV (what BATTERY_STATUS says).
+    pub battery_mv: AtomicU64,
     /// The link is plugged in.
     pub plugged: AtomicBool,
 }
 
-#[allow(dead_code)] // Unplug, Replug, Garbage: sent by tests and the SITL harness.
+#[allow(dead_code)] // Unplug, Replug, Garbage, Reset: sent by tests and the SITL harness.
 #[derive(Debug)]
 enum Control {
     Unplug,
     Replug,
     Garbage(Vec<u8>),
+    Reset,
+    KillSwitch(bool),
     Stop,
 }
+
+/// How long a reset board stays silent before its first frames (boot), simulated s.
+pub const BOOT_TIME_S: f64 = 0.1;
 
 /// Control of a running emulator (tests and the SITL composition root).
 #[derive(Debug, Clone)]
@@ -208,6 +370,18 @@ impl EmulatorHandle {
     /// Plugs back in: a new pty appears at the same symlink.
     pub fn replug(&self) {
         let _ = self.tx.send(Control::Replug);
+    }
+    /// Resets the board without re-enumeration, as a watchdog or brown-out
+    /// does: the link stays open, the board is silent for [`BOOT_TIME_S`],
+    /// then its clock restarts at 0 and it is neutral until the autopilot's
+    /// armed heartbeat and a fresh command arrive.
+    pub fn reset_board(&self) {
+        let _ = self.tx.send(Control::Reset);
+    }
+    /// Closes (`true`) or opens (`false`) the board's hardware kill switch;
+    /// open, the thrusters stay stopped whatever the autopilot commands.
+    pub fn set_kill_switch(&self, closed: bool) {
+        let _ = self.tx.send(Control::KillSwitch(closed));
     }
     /// Writes raw bytes to the autopilot between frames (bad-input tests).
     pub fn inject_garbage(&self, bytes: Vec<u8>) {
@@ -379,6 +553,17 @@ struct Emulator {
     armed_until_us: u64,
     engaged: bool,
     neutral_reported: bool,
+    /// Simulated time the board's clock reads 0 at (its last boot), µs.
+    epoch_us: u64,
+    /// Booting after a reset until this simulated time, µs: silent, neutral.
+    booting_until_us: Option<u64>,
+    /// A reset was asked for; taken at the top of the next step.
+    reset_pending: bool,
+    /// The hardware kill switch is closed (thrusters may run).
+    kill_switch_closed: bool,
+    battery: BatteryState,
+    /// The boot announcement (version, STATUSTEXT) is due.
+    boot_announce: Option<&'static str>,
 }
 
 /// Starts the emulator task on the current runtime.
@@ -399,6 +584,15 @@ pub fn spawn(config: EmulatorConfig) -> Result<EmulatorHandle, EmulatorError> {
             reason: "must be > 0 (None = as fast as possible)",
         });
     }
+    config
+        .battery
+        .validate()
+        .map_err(|_| EmulatorError::Config {
+            field: "battery",
+            value: f64::NAN,
+            reason: "out of range (see BatteryModel::validate)",
+        })?;
+    let battery = config.battery;
     let plant = Plant::new(config.world.clone(), config.initial)?;
     let (link, udp_addr, serial_path) = match &config.transport {
         EmulatorTransport::Pty { link_path } => {
@@ -461,6 +655,12 @@ pub fn spawn(config: EmulatorConfig) -> Result<EmulatorHandle, EmulatorError> {
         armed_until_us: 0,
         engaged: false,
         neutral_reported: true,
+        epoch_us: 0,
+        booting_until_us: None,
+        reset_pending: false,
+        kill_switch_closed: true,
+        battery: BatteryState::new(&battery),
+        boot_announce: Some("power-on"),
     };
     tokio::spawn(emu.run(rx));
     Ok(EmulatorHandle {
@@ -487,17 +687,59 @@ impl Emulator {
         let mut buf = vec![0u8; 4096];
         let mut paced_from: (Instant, u64) = (wall0, 0);
         loop {
+            // 0. A reset: silent while booting, then the clock restarts at 0.
+            if self.reset_pending {
+                self.reset_pending = false;
+                self.begin_reset(t_us);
+            }
+            if self.booting_until_us.is_some_and(|u| t_us >= u) {
+                self.booting_until_us = None;
+                self.epoch_us = t_us;
+                next_heartbeat_us = t_us;
+                self.boot_announce = Some("watchdog");
+                tracing::info!(
+                    t_s = t_us as f64 * 1e-6,
+                    "board emulator: booted, board clock restarted at 0"
+                );
+            }
+            let booting = self.booting_until_us.is_some();
+            // The board's own clock: µs since its last boot.
+            let board_us = t_us - self.epoch_us;
+
             // 1. Everything the sensors produced up to t, then the end-of-tick marker.
-            self.publish_sensors().await;
-            self.publish_status(t_us).await;
-            if t_us >= next_heartbeat_us {
-                self.publish_heartbeat().await;
-                next_heartbeat_us += 1_000_000;
+            if booting {
+                // The sensors run on; a booting MCU reads none of them.
+                let _ = self.plant.drain_sensor_readings();
+            } else {
+                if let Some(cause) = self.boot_announce.take() {
+                    let v = self.config.version;
+                    let (a, b, c) = v.firmware;
+                    let (x, y, z) = v.protocol;
+                    self.send(board::board_version_message(&v)).await;
+                    self.say(
+                        MavSeverity::MAV_SEVERITY_NOTICE,
+                        &format!("boot ({cause}), fw {a}.{b}.{c}, protocol {x}.{y}.{z}"),
+                    )
+                    .await;
+                }
+                self.publish_sensors().await;
+                self.publish_status(board_us).await;
+                if t_us >= next_heartbeat_us {
+                    self.publish_heartbeat().await;
+                    // The handshake again, for an autopilot that opened the
+                    // port after the boot; and the battery.
+                    self.send(board::board_version_message(&self.config.version))
+                        .await;
+                    self.publish_battery().await;
+                    next_heartbeat_us += 1_000_000;
+                }
             }
 
             // 2. The command for this tick (lockstep) or whatever has arrived.
-            let must_wait =
-                self.config.lockstep && self.link.is_up() && (self.engaged || t_us == 0);
+            let must_wait = self.config.lockstep
+                && self.link.is_up()
+                && !booting
+                && (self.engaged || t_us == 0);
             let wait_deadline = if must_wait && t_us > 0 {
                 let per_tick_wall = self
                     .config
@@ -515,7 +757,7 @@ impl Emulator {
             let mut republish =
                 tokio::time::interval_at(Instant::now() + REPUBLISH_PERIOD, REPUBLISH_PERIOD);
             loop {
-                let have = self.command_stamp_us.is_some_and(|s| s >= t_us);
+                let have = self.command_stamp_us.is_some_and(|s| s >= board_us);
                 if !must_wait || have {
                     // Drain what is already there without waiting.
                     if !self.poll_now(&mut buf, t_us).await {
@@ -538,7 +780,7 @@ impl Emulator {
                     c = ctl.recv() => if !self.on_control(c).await { return },
                     // A marker lost (e.g. flushed when the autopilot opened
                     // the port) must not stall lockstep: say it again.
-                    _ = republish.tick() => self.publish_status(t_us).await,
+                    _ = republish.tick() => self.publish_status(board_us).await,
                     _ = timeout => {
                         self.stats.lockstep_timeouts.fetch_add(1, Ordering::Relaxed);
                         if self.engaged {
@@ -554,12 +796,17 @@ impl Emulator {
                     return;
                 }
             }
+            if self.reset_pending {
+                // Reset now: no command of the old boot drives this step.
+                self.reset_pending = false;
+                self.begin_reset(t_us);
+            }
 
             // 3. The board's safety rules, on simulated time.
             let fresh = self
                 .command_rx_t_us
                 .is_some_and(|r| t_us.saturating_sub(r) <= BOARD_NEUTRAL_TIMEOUT_MS * 1000);
-            let armed = t_us < self.armed_until_us;
+            let armed = t_us < self.armed_until_us && self.kill_switch_closed;
             let cmd = if fresh && armed {
                 self.command
             } else {
@@ -586,6 +833,12 @@ impl Emulator {
                 tracing::error!(error = %e, "board emulator: plant step failed; stopping");
                 return;
             }
+            self.battery.step(
+                &self.config.battery,
+                self.plant.applied_thrust_n(),
+                fwd,
+                tick_us as f64 * 1e-6,
+            );
             t_us += tick_us;
             self.stats.steps.fetch_add(1, Ordering::Relaxed);
             let contacts = self.plant.contact_stats();
@@ -632,6 +885,25 @@ impl Emulator {
         }
     }
 
+    /// Starts a reset: everything the board knew is gone, it boots for
+    /// [`BOOT_TIME_S`] (silent, neutral, deaf), then its clock starts at 0.
+    fn begin_reset(&mut self, t_us: u64) {
+        tracing::warn!(
+            t_s = t_us as f64 * 1e-6,
+            "board emulator: board reset (clock restarts, thrusters neutral)"
+        );
+        self.stats.resets.fetch_add(1, Ordering::Relaxed);
+        self.booting_until_us = Some(t_us + (BOOT_TIME_S * 1e6).round() as u64);
+        self.decoder = board::board_decoder();
+        self.seq = 0;
+        self.engaged = false;
+        self.command = [0.0; 2];
+        self.command_stamp_us = None;
+        self.command_rx_t_us = None;
+        self.armed_until_us = 0;
+        self.neutral_reported = true;
+    }
+
     /// Reads whatever is already available without blocking. Returns true if something was read.
     async fn poll_now(&mut self, buf: &mut [u8], t_us: u64) -> bool {
         let r = tokio::select! {
@@ -671,6 +943,9 @@ impl Emulator {
     }
 
     fn on_frame(&mut self, f: board::Frame, t_us: u64) {
+        if self.booting_until_us.is_some() || self.reset_pending {
+            return; // a booting MCU hears nothing
+        }
         match f.msg {
             MavMessage::SET_ACTUATOR_CONTROL_TARGET(m) if m.group_mlx == ACTUATOR_GROUP => {
                 let c = |x: f32| {
@@ -746,6 +1021,29 @@ impl Emulator {
                 self.link.send(&bytes).await;
                 true
             }
+            Some(Control::Reset) => {
+                self.reset_pending = true;
+                true
+            }
+            Some(Control::KillSwitch(closed)) => {
+                if closed != self.kill_switch_closed {
+                    self.kill_switch_closed = closed;
+                    if self.booting_until_us.is_none() {
+                        // Said at once, as a real board does on the switch's edge.
+                        self.publish_heartbeat().await;
+                        self.say(
+                            MavSeverity::MAV_SEVERITY_WARNING,
+                            if closed {
+                                "kill switch closed"
+                            } else {
+                                "kill switch open: thrusters stopped"
+                            },
+                        )
+                        .await;
+                    }
+                }
+                true
+            }
         }
     }
 
@@ -764,12 +1062,21 @@ impl Emulator {
     async fn publish_sensors(&mut self) {
         let readings = self.plant.drain_sensor_readings();
         let mut out = Vec::with_capacity(readings.imu.len() + readings.gnss.len());
+        // Stamps on the board's clock (simulated time since its last boot).
+        let epoch_s = self.epoch_us as f64 * 1e-6;
         for imu in &readings.imu {
-            out.push((imu.time_of_validity_s, imu_message(imu)));
+            let mut imu = *imu;
+            imu.time_of_validity_s = (imu.time_of_validity_s - epoch_s).max(0.0);
+            out.push((imu.time_of_validity_s, imu_message(&imu)));
         }
         for g in &readings.gnss {
-            if let Some(m) = gnss_message(g, &self.config.home, self.config.gnss_h_acc_m) {
-                out.push((g.available_at_s, m));
+            if g.time_of_validity_s < epoch_s {
+                continue; // measured before the board booted: lost with the reset
+            }
+            let mut g = *g;
+            g.time_of_validity_s -= epoch_s;
+            if let Some(m) = gnss_message(&g, &self.config.home, self.config.gnss_h_acc_m) {
+                out.push((g.available_at_s - epoch_s, m));
             }
         }
         // In time order, as a real board would send them.
@@ -794,10 +1101,49 @@ impl Emulator {
         .await;
     }
 
+    async fn say(&mut self, severity: MavSeverity, text: &str) {
+        let mut t = [0u8; 50];
+        let n = text.len().min(50);
+        t[..n].copy_from_slice(&text.as_bytes()[..n]);
+        self.send(MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+            severity,
+            text: t.into(),
+            id: 0,
+            chunk_seq: 0,
+        }))
+        .await;
+    }
+
+    async fn publish_battery(&mut self) {
+        let b = self.battery;
+        let mut voltages = [u16::MAX; 10];
+        voltages[0] = (b.voltage_v * 1e3).round().clamp(0.0, 65534.0) as u16;
+        self.stats
+            .battery_mv
+            .store(u64::from(voltages[0]), Ordering::Relaxed);
+        self.send(MavMessage::BATTERY_STATUS(BATTERY_STATUS_DATA {
+            current_consumed: b.consumed_mah.round() as i32,
+            energy_consumed: -1,
+            temperature: i16::MAX,
+            voltages,
+            current_battery: (b.current_a * 100.0).round().clamp(0.0, 32767.0) as i16,
+            id: 0,
+            battery_function: MavBatteryFunction::MAV_BATTERY_FUNCTION_ALL,
+            mavtype: MavBatteryType::MAV_BATTERY_TYPE_LION,
+            battery_remaining: (b.soc * 100.0).round() as i8,
+            time_remaining: 0,
+            charge_state: MavBatteryChargeState::MAV_BATTERY_CHARGE_STATE_OK,
+            voltages_ext: [0; 4],
+            mode: MavBatteryMode::MAV_BATTERY_MODE_UNKNOWN,
+            fault_bitmask: MavBatteryFault::empty(),
+        }))
+        .await;
+    }
+
     async fn publish_heartbeat(&mut self) {
-        let armed = self.clock.now_us() < self.armed_until_us;
+        // SAFETY_ARMED: the hardware kill switch is closed.
         let mut base_mode = MavModeFlag::empty();
-        if armed {
+        if self.kill_switch_closed {
             base_mode |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
         }
         self.send(MavMessage::HEARTBEAT(HEARTBEAT_DATA {

@@ -24,6 +24,9 @@
 //! lockstep = true
 //! initial = [0.0, 0.0, 0.0]  # north m, east m, heading rad
 //! unplug_windows_s = [[20.0, 25.0]]  # board unplugged from 20 s to 25 s (simulated)
+//! board_resets_s = [40.0]    # board resets (clock restarts, no re-enumeration) at 40 s
+//! [sitl.battery]             # the emulated board's battery (board_emulator::BatteryModel)
+//! capacity_ah = 40.0
 //! [sitl.world]               # the simulated truth (physics::WorldConfig)
 //!
 //! [log]
@@ -130,6 +133,11 @@ pub struct SitlConfig {
     pub world: Option<physics::WorldConfig>,
     /// Simulated board unplugs: `[[unplug_s, replug_s], ...]` in simulated time.
     pub unplug_windows_s: Vec<[f64; 2]>,
+    /// Simulated board resets without re-enumeration (watchdog, brown-out):
+    /// simulated times, s.
+    pub board_resets_s: Vec<f64>,
+    /// The emulated board's battery (`[sitl.battery]`).
+    pub battery: crate::board_emulator::BatteryModel,
 }
 
 impl Default for SitlConfig {
@@ -141,6 +149,8 @@ impl Default for SitlConfig {
             initial: [0.0; 3],
             world: None,
             unplug_windows_s: Vec::new(),
+            board_resets_s: Vec::new(),
+            battery: Default::default(),
         }
     }
 }
@@ -198,6 +208,23 @@ impl UsvConfig {
                 });
             }
         }
+        for &t in &c.sitl.board_resets_s {
+            if !(t.is_finite() && t >= 0.0) {
+                return Err(ConfigError::Value {
+                    key: "sitl.board_resets_s",
+                    value: format!("{t}"),
+                    reason: "each reset time is a finite number of simulated seconds >= 0".into(),
+                });
+            }
+        }
+        c.sitl
+            .battery
+            .validate()
+            .map_err(|reason| ConfigError::Value {
+                key: "sitl.battery",
+                value: "(table)".into(),
+                reason,
+            })?;
         if let Some(w) = &c.sitl.world {
             w.validate().map_err(|e| ConfigError::Value {
                 key: "sitl.world",

@@ -22,8 +22,13 @@ use std::time::{Duration, Instant};
 
 use autopilot::nav::{GnssSample, ImuSample};
 use autopilot::pipeline::{Pipeline, PipelineConfig, PipelineError, StateSource, TickOutput};
+use autopilot::vehicle::{Battery, Severity};
 use autopilot::vehicle::{NavStatus, Observation, VehicleHandle};
-use mavlink_bridge::board::{BoardEvent, BoardLink, GnssReading, ImuReading, thrust_to_command};
+use mavlink::dialects::common::MavSeverity;
+use mavlink_bridge::board::{
+    BatteryReading, BoardEvent, BoardLink, BoardVersion, GnssReading, ImuReading, PROTOCOL_VERSION,
+    thrust_to_command,
+};
 use serde::Serialize;
 use thiserror::Error;
 use tokio::sync::{mpsc, watch};
@@ -132,6 +137,15 @@ pub struct LoopReport {
     pub flight_log_rows: u64,
     /// Flight-log rows dropped because the disk was behind.
     pub flight_log_dropped: u64,
+    /// Board resets detected (its clock restarted without the link closing).
+    pub board_resets: u64,
+    /// Board crystal rate error against the loop clock, ppm (positive: the
+    /// board's clock runs fast); from a line fit of the least-delayed clock
+    /// offsets over the last 2 minutes, `None` before 10 s of data.
+    pub board_clock_skew_ppm: Option<f64>,
+    /// Sensor samples dropped because they mapped to a time before an
+    /// earlier one of the same sensor (the estimator never goes back).
+    pub samples_out_of_order: u64,
 }
 
 /// Order statistics of a sample.
@@ -170,15 +184,34 @@ impl Percentiles {
 
 const SAMPLES_MAX: usize = 200_000;
 
-/// Maps board timestamps (µs since board boot) onto the loop clock.
-#[derive(Debug, Clone, Copy)]
+/// A board stamp this far (s) behind the time the mapping expects is a
+/// board reset: its clock restarted. IMU and end-of-tick stamps are "now"
+/// on the board (transport delay is milliseconds), so 0.5 s is unambiguous.
+const BOARD_RESET_JUMP_S: f64 = 0.5;
+
+/// Offset fit window: one least-delayed offset sample per this many s.
+const SKEW_BIN_S: f64 = 1.0;
+/// Offset fit: bins kept (the fit spans this many s).
+const SKEW_BINS: usize = 120;
+
+/// Maps board timestamps (µs since board boot) onto the loop clock, detects
+/// board resets (the clock restarting) and estimates the board crystal's skew.
+#[derive(Debug, Clone)]
 struct BoardTime {
-    /// SITL: the board's clock is the simulated clock.
+    /// SITL: the board's clock is the simulated clock (identity), until a
+    /// board reset moves its zero; from then on the mapping is filtered.
     identical: bool,
-    /// Loop time minus board time, s: the smallest seen (least transport delay),
-    /// allowed to grow by 100 ppm of elapsed time to follow drift.
+    /// Loop time minus board time, s: the smallest seen (least transport
+    /// delay), allowed to grow by 100 ppm of elapsed time plus the measured
+    /// skew of a slow board, to follow drift.
     offset_s: Option<f64>,
     last_update_s: f64,
+    /// Board resets detected (clock jumped back).
+    resets: u64,
+    /// Least offset sample of each [`SKEW_BIN_S`] bin: (loop time, offset).
+    bins: std::collections::VecDeque<(f64, f64)>,
+    /// Offset slope from the fit, s/s (positive: the board's clock is slow).
+    slope: Option<f64>,
 }
 
 impl BoardTime {
@@ -187,23 +220,95 @@ impl BoardTime {
             identical,
             offset_s: None,
             last_update_s: 0.0,
+            resets: 0,
+            bins: std::collections::VecDeque::new(),
+            slope: None,
         }
     }
+    /// Forgets the mapping (link reopened: maybe another board).
     fn reset(&mut self) {
         self.offset_s = None;
+        self.bins.clear();
+        self.slope = None;
     }
+    /// Takes a stamp that was "now" on the board when sent (IMU sample, end
+    /// of tick). Returns true when it shows a board reset; the mapping is
+    /// then re-anchored on it.
+    fn observe_now(&mut self, board_us: u64, now_s: f64) -> bool {
+        let sample = now_s - board_us as f64 * 1e-6;
+        let expected = if self.identical {
+            Some(0.0)
+        } else {
+            self.predicted(now_s)
+        };
+        let reset = expected.is_some_and(|o| sample - o > BOARD_RESET_JUMP_S);
+        if reset {
+            self.resets += 1;
+            // A new zero: the identity no longer holds, and the old bins
+            // belong to the old boot (the crystal is the same: keep the slope).
+            self.identical = false;
+            self.offset_s = None;
+            self.bins.clear();
+        }
+        self.observe(board_us, now_s);
+        reset
+    }
+    /// The offset the filter allows now (the last one grown by the drift allowance).
+    fn predicted(&self, now_s: f64) -> Option<f64> {
+        let rate = 1e-4 + self.slope.unwrap_or(0.0).max(0.0);
+        self.offset_s
+            .map(|o| o + rate * (now_s - self.last_update_s).max(0.0))
+    }
+    /// Takes any stamp (GNSS fixes are stamped when valid, which is earlier).
     fn observe(&mut self, board_us: u64, now_s: f64) {
+        let sample = now_s - board_us as f64 * 1e-6;
+        self.fit(now_s, sample);
         if self.identical {
             return;
         }
-        let sample = now_s - board_us as f64 * 1e-6;
-        let grown = self
-            .offset_s
-            .map(|o| o + 1e-4 * (now_s - self.last_update_s).max(0.0));
+        let grown = self.predicted(now_s);
         self.offset_s = Some(grown.map_or(sample, |g| g.min(sample)));
         self.last_update_s = now_s;
     }
-    fn loop_time_s(self, board_us: u64) -> Option<f64> {
+    /// Skew fit: the least offset of each bin, a least-squares line through
+    /// the bins (transport delay only ever adds, so the minima sit on the line).
+    fn fit(&mut self, now_s: f64, sample: f64) {
+        let bin = (now_s / SKEW_BIN_S).floor();
+        match self.bins.back_mut() {
+            Some(b) if (b.0 / SKEW_BIN_S).floor() == bin => {
+                if sample < b.1 {
+                    *b = (now_s, sample);
+                }
+                return;
+            }
+            _ => self.bins.push_back((now_s, sample)),
+        }
+        while self.bins.len() > SKEW_BINS {
+            self.bins.pop_front();
+        }
+        // Fit over complete bins (the newest is still filling).
+        let n = self.bins.len() - 1;
+        if n < 10 {
+            return;
+        }
+        let pts = self.bins.iter().take(n);
+        let (mx, my) = pts
+            .clone()
+            .fold((0.0, 0.0), |(a, b), &(x, y)| (a + x, b + y));
+        let (mx, my) = (mx / n as f64, my / n as f64);
+        let (sxy, sxx) = pts.fold((0.0, 0.0), |(a, b), &(x, y)| {
+            (a + (x - mx) * (y - my), b + (x - mx) * (x - mx))
+        });
+        if sxx > 0.0 {
+            self.slope = Some(sxy / sxx);
+        }
+    }
+    /// The board crystal's rate error, ppm (positive: the board's clock runs
+    /// fast), once the fit spans 10 s.
+    fn skew_ppm(&self) -> Option<f64> {
+        self.slope.map(|s| -s * 1e6)
+    }
+    fn loop_time_s(&self, board_us: u64) -> Option<f64> {
         let b = board_us as f64 * 1e-6;
         if self.identical {
             Some(b)
@@ -211,7 +316,7 @@ impl BoardTime {
             self.offset_s.map(|o| b + o)
         }
     }
-    fn board_time_us(self, loop_s: f64) -> u64 {
+    fn board_time_us(&self, loop_s: f64) -> u64 {
         let b = if self.identical {
             loop_s
         } else {
@@ -233,6 +338,24 @@ struct State {
     marker_us: Option<u64>,
     last_imu_arrival: Option<Instant>,
     time: BoardTime,
+    /// A board reset was detected: send the heartbeat (armed bit) at once,
+    /// the board forgot it.
+    board_rebooted: bool,
+    /// Loop time of the newest IMU and GNSS sample given to the estimator, s.
+    newest_sample_s: [f64; 2],
+    /// Samples dropped because they mapped to a time before an earlier one.
+    out_of_order: u64,
+    /// The board's AUTOPILOT_VERSION (the handshake); motors stay neutral
+    /// without it, or with another protocol major.
+    version: Option<BoardVersion>,
+    /// The board's kill switch (HEARTBEAT SAFETY_ARMED).
+    kill_switch: Option<bool>,
+    /// The board's battery monitor.
+    battery: Option<BatteryReading>,
+    /// Board texts for the ground stations, forwarded at the next tick.
+    texts: Vec<(Severity, String)>,
+    /// Loop time the link (re)opened, s, until the handshake warning is given.
+    handshake_wait_from_s: Option<f64>,
     nav_errors: u64,
     /// Sensor samples since the last tick, for the flight log.
     raw: RawSamples,
@@ -244,6 +367,7 @@ impl State {
             BoardEvent::Connected => {
                 tracing::info!(t_s = now_s, "board connected");
                 self.connected = true;
+                self.handshake_wait_from_s = Some(now_s);
                 self.time.reset();
             }
             BoardEvent::Disconnected { reason } => {
@@ -253,11 +377,18 @@ impl State {
                 self.board_rx_s = None;
                 self.last_imu_arrival = None;
                 self.reset_pipeline();
+                self.newest_sample_s = [f64::NEG_INFINITY; 2];
+                // Whatever is plugged in next says again who it is.
+                self.version = None;
+                self.kill_switch = None;
+                self.battery = None;
             }
             BoardEvent::Imu(r, at) => {
-                self.heard(r.time_usec, now_s);
+                self.heard_now(r.time_usec, now_s);
                 self.last_imu_arrival = Some(at);
-                if let Some(s) = self.imu_sample(&r) {
+                if let Some(s) = self.imu_sample(&r)
+                    && self.in_order(0, s.time_s)
+                {
                     self.raw.imu(&s);
                     if let Err(e) = self.pipeline.on_imu(&s) {
                         self.nav_error("IMU", &e);
@@ -266,7 +397,9 @@ impl State {
             }
             BoardEvent::Gnss(g) => {
                 self.heard(g.time_usec, now_s);
-                if let Some(s) = self.gnss_sample(&g) {
+                if let Some(s) = self.gnss_sample(&g)
+                    && self.in_order(1, s.time_s)
+                {
                     self.raw.gnss(&s);
                     if let Err(e) = self.pipeline.on_gnss(&s) {
                         self.nav_error("GNSS", &e);
@@ -274,7 +407,7 @@ impl State {
                 }
             }
             BoardEvent::Applied(a) => {
-                self.heard(a.time_usec, now_s);
+                self.heard_now(a.time_usec, now_s);
                 self.marker_us = Some(self.marker_us.map_or(a.time_usec, |m| m.max(a.time_usec)));
             }
             BoardEvent::Heartbeat(h) => {
@@ -283,13 +416,75 @@ impl State {
                     tracing::warn!(fault = h.fault, "board reports a fault state change");
                 }
                 self.board_fault = h.fault;
+                self.kill_switch = Some(h.kill_switch_closed);
             }
+            BoardEvent::Version(v) => {
+                if self.version != Some(v) {
+                    if v.compatible() {
+                        tracing::info!(t_s = now_s, board = %v, "board handshake");
+                    } else {
+                        let (a, b, _) = PROTOCOL_VERSION;
+                        let text = format!(
+                            "protocol {}.{} refused: this autopilot speaks {a}.x; motors stay neutral (update the board firmware or the autopilot)",
+                            v.protocol.0, v.protocol.1
+                        );
+                        tracing::error!(t_s = now_s, board = %v, "{text} (autopilot protocol {a}.{b})");
+                        self.texts.push((Severity::Critical, text));
+                    }
+                }
+                self.version = Some(v);
+            }
+            BoardEvent::Text(t) => {
+                tracing::info!(t_s = now_s, severity = ?t.severity, "board says: {}", t.text);
+                self.texts.push((severity(t.severity), t.text));
+            }
+            BoardEvent::Battery(b) => self.battery = Some(b),
         }
+    }
+
+    /// The board may drive the thrusters: it said who it is, in a protocol we speak.
+    fn handshake_ok(&self) -> bool {
+        self.version.is_some_and(|v| v.compatible())
     }
 
     fn heard(&mut self, board_us: u64, now_s: f64) {
         self.board_rx_s = Some(now_s);
         self.time.observe(board_us, now_s);
+    }
+
+    /// A stamp that was "now" on the board: also the board-reset detector.
+    fn heard_now(&mut self, board_us: u64, now_s: f64) {
+        self.board_rx_s = Some(now_s);
+        if self.time.observe_now(board_us, now_s) {
+            tracing::warn!(
+                t_s = now_s,
+                board_s = board_us as f64 * 1e-6,
+                resets = self.time.resets,
+                "board reset detected (its clock restarted): board clock re-anchored, heartbeat resent"
+            );
+            // The end-of-tick marker of the old boot is meaningless now.
+            self.marker_us = None;
+            self.board_rebooted = true;
+        }
+    }
+
+    /// The estimator never sees time go backwards: a sample mapped before
+    /// the newest one (e.g. still in flight across a reset) is dropped.
+    /// `which`: 0 IMU, 1 GNSS (each stream in its own order).
+    fn in_order(&mut self, which: usize, t_s: f64) -> bool {
+        if t_s < self.newest_sample_s[which] {
+            self.out_of_order += 1;
+            return false;
+        }
+        self.newest_sample_s[which] = t_s;
+        true
+    }
+
+    /// The loop time of the newest end-of-tick marker, µs.
+    fn marker_loop_us(&self) -> Option<u64> {
+        let m = self.marker_us?;
+        let t = self.time.loop_time_s(m)?;
+        Some((t.max(0.0) * 1e6).round() as u64)
     }
 
     fn nav_error(&mut self, what: &str, e: &dyn std::fmt::Display) {
@@ -337,6 +532,20 @@ impl State {
 /// True when a parameter the control pipeline uses changed (controller
 /// choice, IDA-PBC, observer and baseline gains). Failsafe, mission and
 /// fence parameters live in the vehicle only and never touch the pipeline.
+/// MAVLink severity to the vehicle's.
+fn severity(s: MavSeverity) -> Severity {
+    match s {
+        MavSeverity::MAV_SEVERITY_EMERGENCY => Severity::Emergency,
+        MavSeverity::MAV_SEVERITY_ALERT => Severity::Alert,
+        MavSeverity::MAV_SEVERITY_CRITICAL => Severity::Critical,
+        MavSeverity::MAV_SEVERITY_ERROR => Severity::Error,
+        MavSeverity::MAV_SEVERITY_WARNING => Severity::Warning,
+        MavSeverity::MAV_SEVERITY_NOTICE => Severity::Notice,
+        MavSeverity::MAV_SEVERITY_INFO => Severity::Info,
+        MavSeverity::MAV_SEVERITY_DEBUG => Severity::Debug,
+    }
+}
+
 fn control_params_differ(a: &autopilot::params::Params, b: &autopilot::params::Params) -> bool {
     a.controller != b.controller
         || a.ida_pbc != b.ida_pbc
@@ -432,6 +641,14 @@ pub async fn run(
         marker_us: None,
         last_imu_arrival: None,
         time: BoardTime::new(io.clock.is_simulated()),
+        board_rebooted: false,
+        newest_sample_s: [f64::NEG_INFINITY; 2],
+        out_of_order: 0,
+        version: None,
+        kill_switch: None,
+        battery: None,
+        texts: Vec::new(),
+        handshake_wait_from_s: None,
         nav_errors: 0,
         raw: RawSamples::default(),
     };
@@ -465,7 +682,7 @@ pub async fn run(
 
     'ticks: loop {
         // 1a. Wait for the tick, feeding board events meanwhile.
-        let (t, tick_dt) = if sensor_triggered {
+        let (mut t, mut tick_dt) = if sensor_triggered {
             // Real time: tick on the IMU sample that arrives once at least
             // 3/4 of a period has passed (phase-locked to the board, so a
             // sample waits microseconds, not up to a period, for its
@@ -517,10 +734,14 @@ pub async fn run(
                 // Lockstep resync: the board waits at an earlier tick than
                 // ours (it came up, or came back, after we passed it). Answer
                 // that tick with neutral so both sides meet again.
+                if st.board_rebooted {
+                    // Stamps of the old boot mean nothing to the new one.
+                    last_sent_us = None;
+                }
                 if config.lockstep
                     && st.connected
                     && let Some(m) = st.marker_us
-                    && m < t_us
+                    && st.marker_loop_us().is_some_and(|ml| ml < t_us)
                     && last_sent_us.is_none_or(|s| s < m)
                 {
                     io.board.send_motors(m, 0.0, 0.0, None);
@@ -538,7 +759,7 @@ pub async fn run(
             let target_us = (t * 1e6).round() as u64;
             let deadline =
                 tokio::time::Instant::now() + Duration::from_secs_f64(config.barrier_timeout_s);
-            while st.connected && st.marker_us.is_none_or(|m| m < target_us) {
+            while st.connected && st.marker_loop_us().is_none_or(|m| m < target_us) {
                 tokio::select! {
                     biased;
                     _ = io.shutdown.changed() => break 'ticks,
@@ -550,6 +771,22 @@ pub async fn run(
                         report.barrier_misses += 1;
                         break;
                     }
+                }
+            }
+            // The board ran on alone (it rebooted, or paused lockstep) and
+            // waits at a later tick: jump there instead of replaying the
+            // missed ticks with its newer samples (the estimator would see
+            // samples from after the tick it is asked about).
+            if let Some(m) = st.marker_loop_us()
+                && m as f64 > (t + 0.5 * dt) * 1e6
+            {
+                let k_board = (m as f64 * 1e-6 / dt).round() as u64;
+                if k_board > k {
+                    report.resyncs += 1;
+                    tick_dt = ((k_board - k) as f64 + 1.0) * dt;
+                    tick_dt = tick_dt.min(2.0 * dt);
+                    k = k_board;
+                    t = k as f64 * dt;
                 }
             }
         }
@@ -565,8 +802,21 @@ pub async fn run(
         // 2. The vehicle sees this tick's situation and says what to track.
         // FS_BOARD_TMO, range-checked by the params table.
         let board_timeout_s = io.vehicle.with(|v| v.params().failsafe.board_timeout_s);
+        if st.version.is_some() {
+            st.handshake_wait_from_s = None;
+        } else if st.connected
+            && let Some(t0) = st.handshake_wait_from_s
+            && t - t0 > 3.0
+        {
+            tracing::warn!(
+                t_s = t,
+                "no AUTOPILOT_VERSION from the board within 3 s (the handshake of board protocol 1.1): motors stay neutral"
+            );
+            st.handshake_wait_from_s = None;
+        }
         let board_alive = st.connected
             && !st.board_fault
+            && st.handshake_ok()
             && st.board_rx_s.is_some_and(|r| t - r <= board_timeout_s);
         let (nav, nav_ok, estimate) = vehicle_health(&st.pipeline, t);
         let collision = match &io.collisions {
@@ -589,8 +839,19 @@ pub async fn run(
             disturbance_n: last_signals.map(|o| o.disturbance_n),
             hd_j: last_signals.filter(|o| !o.neutral).map(|o| o.control.hd_j),
             collision,
+            kill_switch: st.kill_switch.filter(|_| board_alive),
+            battery: st.battery.filter(|_| board_alive).map(|b| Battery {
+                voltage_v: b.voltage_v,
+                current_a: b.current_a,
+                consumed_mah: b.consumed_mah,
+                remaining_pct: b.remaining_pct,
+            }),
         };
+        let texts = std::mem::take(&mut st.texts);
         let (reference, ident, armed, mode, params_changed) = io.vehicle.with(|v| {
+            for (sev, text) in &texts {
+                v.board_text(t, *sev, text);
+            }
             v.observe(t, &obs);
             let changed = control_params_differ(v.params(), &st.pipeline_config.params);
             (
@@ -665,7 +926,12 @@ pub async fn run(
             // Heartbeat first: in lockstep the board steps as soon as the
             // command arrives, so the armed bit must already be there. Sent
             // once a second, and at once when the armed state changes.
-            if t >= next_heartbeat_s || last_heartbeat_armed != Some(armed) || !was_connected {
+            if t >= next_heartbeat_s
+                || last_heartbeat_armed != Some(armed)
+                || !was_connected
+                || st.board_rebooted
+            {
+                st.board_rebooted = false;
                 io.board.send_heartbeat(armed);
                 next_heartbeat_s = t + 1.0;
                 last_heartbeat_armed = Some(armed);
@@ -721,6 +987,9 @@ pub async fn run(
         report.flight_log_dropped = log.dropped();
         report.flight_log_rows = log.finish();
     }
+    report.board_resets = st.time.resets;
+    report.board_clock_skew_ppm = st.time.skew_ppm();
+    report.samples_out_of_order = st.out_of_order;
     report.jitter_s = Percentiles::of(&jitter.iter().map(|x| x.abs()).collect::<Vec<_>>());
     report.compute_s = Percentiles::of(&compute);
     let wall = wall0.elapsed().as_secs_f64();
@@ -760,6 +1029,72 @@ mod tests {
         let t = b.loop_time_s(1_200_000).unwrap();
         assert!((t - 11.201).abs() < 1e-4, "{t}");
         assert_eq!(b.board_time_us(11.201), 1_200_000);
+    }
+
+    /// A board whose crystal runs `ppm` fast, sampled at 100 Hz over a link
+    /// with 0.2 ms + 0..2 ms of delay: (host receive time, board stamp).
+    fn skewed_board(ppm: f64, from_s: f64, secs: f64) -> Vec<(f64, u64)> {
+        let mut x: u64 = 0x2545_F491_4F6C_DD1D;
+        (0..(secs * 100.0) as u64)
+            .map(|i| {
+                x ^= x << 13;
+                x ^= x >> 7;
+                x ^= x << 17;
+                let jitter = (x % 2000) as f64 * 1e-6;
+                let sent = from_s + i as f64 * 0.01;
+                let board = 7.0 + (sent - from_s) * (1.0 + ppm * 1e-6);
+                (sent + 2e-4 + jitter, (board * 1e6).round() as u64)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn board_clock_skew_is_measured_and_followed() {
+        for ppm in [80.0, -300.0, 0.0] {
+            let mut b = BoardTime::new(false);
+            let samples = skewed_board(ppm, 100.0, 90.0);
+            let mut worst_after_30s = 0.0f64;
+            for &(host, board) in &samples {
+                assert!(!b.observe_now(board, host), "no reset at {ppm} ppm");
+                // The mapped time of the stamp against when it was really sent.
+                let sent = 100.0 + (board as f64 * 1e-6 - 7.0) / (1.0 + ppm * 1e-6);
+                if host > 130.0 {
+                    worst_after_30s =
+                        worst_after_30s.max((b.loop_time_s(board).unwrap() - sent).abs());
+                }
+            }
+            let est = b.skew_ppm().expect("skew after 90 s");
+            // Each bin's least delay is within ~20 us of 0.2 ms: over a
+            // 90 s line that is a fraction of a ppm.
+            assert!((est - ppm).abs() < 2.0, "{ppm} ppm estimated as {est:.2}");
+            // Mapped within the least transport delay plus a little.
+            assert!(
+                worst_after_30s < 1e-3,
+                "{ppm} ppm: mapping off by {worst_after_30s:.6} s"
+            );
+        }
+    }
+
+    #[test]
+    fn board_reset_is_detected_once_and_delayed_fixes_are_not_resets() {
+        let mut b = BoardTime::new(false);
+        for i in 0..500u64 {
+            assert!(!b.observe_now(10_000_000 + i * 10_000, 50.0 + i as f64 * 0.01));
+            // A GNSS fix stamped when valid, 0.3 s before it arrives.
+            b.observe(10_000_000 + i * 10_000 - 300_000, 50.0 + i as f64 * 0.01);
+        }
+        // Reset at host 55 s: the board's clock restarts near 0.
+        assert!(b.observe_now(20_000, 55.1));
+        assert_eq!(b.resets, 1);
+        assert!((b.loop_time_s(20_000).unwrap() - 55.1).abs() < 1e-9);
+        assert!(!b.observe_now(30_000, 55.11));
+        assert_eq!(b.board_time_us(55.12), 40_000);
+        // In SITL the identity holds until a reset, then the new zero is found.
+        let mut s = BoardTime::new(true);
+        assert!(!s.observe_now(6_000_000, 6.0));
+        assert!(s.observe_now(20_000, 6.12));
+        assert!((s.loop_time_s(40_000).unwrap() - 6.14).abs() < 1e-9);
+        assert_eq!(s.board_time_us(6.14), 40_000);
     }
 
     #[test]

@@ -360,8 +360,8 @@ impl Service {
                     onboard_control_sensors_enabled: enabled,
                     onboard_control_sensors_health: health,
                     load: 0,
-                    voltage_battery: u16::MAX,
-                    current_battery: -1,
+                    voltage_battery: battery_mv(obs.battery.as_ref()),
+                    current_battery: battery_ca(obs.battery.as_ref()),
                     drop_rate_comm: 0,
                     errors_comm: (self.link_errors + self.stats.parse_errors)
                         .min(u64::from(u16::MAX)) as u16,
@@ -369,7 +369,7 @@ impl Service {
                     errors_count2: 0,
                     errors_count3: 0,
                     errors_count4: 0,
-                    battery_remaining: -1,
+                    battery_remaining: battery_pct(obs.battery.as_ref()),
                     onboard_control_sensors_present_extended: MavSysStatusSensorExtended::empty(),
                     onboard_control_sensors_enabled_extended: MavSysStatusSensorExtended::empty(),
                     onboard_control_sensors_health_extended: MavSysStatusSensorExtended::empty(),
@@ -561,18 +561,24 @@ impl Service {
                     .collect();
             }
             BATTERY_STATUS_DATA::ID => {
-                // The board reports no battery yet: every field "unknown" as
-                // the message defines it (QGC needs the message itself).
+                // From the board's monitor; without one every field is
+                // "unknown" as the message defines it (QGC needs the message
+                // itself). The pack voltage goes in cell 0, the rest unused.
+                let b = obs.battery.as_ref();
+                let mut voltages = [u16::MAX; 10];
+                voltages[0] = battery_mv(b);
                 MavMessage::BATTERY_STATUS(BATTERY_STATUS_DATA {
-                    current_consumed: -1,
+                    current_consumed: b
+                        .and_then(|b| b.consumed_mah)
+                        .map_or(-1, |c| c.round().clamp(0.0, f64::from(i32::MAX)) as i32),
                     energy_consumed: -1,
                     temperature: i16::MAX,
-                    voltages: [u16::MAX; 10],
-                    current_battery: -1,
+                    voltages,
+                    current_battery: battery_ca(b),
                     id: 0,
                     battery_function: MavBatteryFunction::MAV_BATTERY_FUNCTION_ALL,
                     mavtype: MavBatteryType::MAV_BATTERY_TYPE_UNKNOWN,
-                    battery_remaining: -1,
+                    battery_remaining: battery_pct(b),
                     time_remaining: 0,
                     charge_state: MavBatteryChargeState::MAV_BATTERY_CHARGE_STATE_UNDEFINED,
                     voltages_ext: [0; 4],
@@ -589,4 +595,26 @@ impl Service {
         };
         vec![msg]
     }
+}
+
+/// Battery voltage in mV for SYS_STATUS / BATTERY_STATUS (u16::MAX: unknown).
+fn battery_mv(b: Option<&autopilot::vehicle::Battery>) -> u16 {
+    b.filter(|b| b.voltage_v.is_finite()).map_or(u16::MAX, |b| {
+        (b.voltage_v * 1e3).round().clamp(0.0, 65534.0) as u16
+    })
+}
+
+/// Battery current in cA (-1: not measured).
+fn battery_ca(b: Option<&autopilot::vehicle::Battery>) -> i16 {
+    b.and_then(|b| b.current_a)
+        .filter(|a| a.is_finite())
+        .map_or(-1, |a| {
+            (a * 100.0).round().clamp(0.0, f64::from(i16::MAX)) as i16
+        })
+}
+
+/// Remaining charge in % (-1: not estimated).
+fn battery_pct(b: Option<&autopilot::vehicle::Battery>) -> i8 {
+    b.and_then(|b| b.remaining_pct)
+        .map_or(-1, |p| p.min(100) as i8)
 }

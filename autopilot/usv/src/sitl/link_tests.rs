@@ -34,6 +34,8 @@ fn emulator_config(dir: &Path, lockstep: bool, speedup: Option<f64>) -> Emulator
             link_path: dir.join("board.tty"),
         },
         truth: None,
+        battery: board_emulator::BatteryModel::default(),
+        version: board_emulator::emulated_board_version(),
     }
 }
 
@@ -549,6 +551,8 @@ async fn usv_run_takes_its_origin_from_the_first_fix_over_udp() {
             bind: "127.0.0.1:0".parse().unwrap(),
         },
         truth: None,
+        battery: board_emulator::BatteryModel::default(),
+        version: board_emulator::emulated_board_version(),
     })
     .expect("emulator");
     let addr = BoardAddress::UdpOut(emu.udp_addr().expect("bound"));
@@ -560,5 +564,442 @@ async fn usv_run_takes_its_origin_from_the_first_fix_over_udp() {
         (got[0] - home[0]).abs() < 1e-6 && (got[1] - home[1]).abs() < 1e-6,
         "{got:?}"
     );
+    emu.stop();
+}
+
+/// Columns of a CSV file by header name.
+fn csv_columns(path: &Path) -> (Vec<String>, Vec<Vec<String>>) {
+    let text = std::fs::read_to_string(path).expect("csv");
+    let mut lines = text.lines();
+    let header: Vec<String> = lines
+        .next()
+        .expect("header")
+        .split(',')
+        .map(str::to_string)
+        .collect();
+    let rows = lines
+        .map(|l| l.split(',').map(str::to_string).collect())
+        .collect();
+    (header, rows)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn board_clock_restart_mid_mission_is_recovered_within_a_second() {
+    let dir = tempfile::tempdir().unwrap();
+    let reset_at = 6.0;
+    let mut opts = sitl_options(dir.path(), None);
+    opts.cfg.sitl.board_resets_s = vec![reset_at];
+    let s = start_sitl(opts, Some(guided_hook()))
+        .await
+        .expect("session");
+    let clock = s.emulator.clock();
+    let wait = |t: f64| tokio::time::timeout(Duration::from_secs(60), clock.sleep_until(t));
+    wait(5.5).await.expect("sim time");
+    let moving = s.vehicle.with(|v| v.telemetry().observation.thrust_n);
+    assert!(
+        moving[0].abs() + moving[1].abs() > 1.0,
+        "under way before the reset: {moving:?}"
+    );
+    // The board obeys commands again after its reboot (armed heartbeat
+    // resent, fresh commands on its new clock).
+    let obeying = tokio::time::timeout(Duration::from_secs(60), async {
+        wait(reset_at + 0.05).await.expect("sim time");
+        loop {
+            let now = clock.now_s();
+            let c = s.emulator.truth().command;
+            if c[0].abs() + c[1].abs() > 0.05 {
+                return now;
+            }
+            clock.sleep_until(now + 0.02).await;
+        }
+    })
+    .await
+    .expect("the board drives the thrusters again");
+    assert!(
+        obeying - reset_at < 1.0,
+        "thrusters obeying again {:.2} s after the reset",
+        obeying - reset_at
+    );
+    wait(30.0).await.expect("sim time");
+    let truth = s.emulator.truth().state;
+    let stats = s.emulator.stats();
+    let connects = s.board.stats().connects.load(Ordering::Relaxed);
+    let (mode, armed, fs) = s.vehicle.with(|v| (v.mode(), v.armed(), v.failsafes()));
+    let report = s.stop().await.expect("stopped");
+    assert_eq!(
+        stats.resets.load(Ordering::Relaxed),
+        1,
+        "the board reset once"
+    );
+    assert_eq!(report.board_resets, 1, "the autopilot detected it once");
+    assert_eq!(
+        connects, 1,
+        "no re-enumeration, no reopen: the link stayed up"
+    );
+    assert_eq!(
+        report.samples_out_of_order, 0,
+        "no sample mapped into the past"
+    );
+    // The mission went on: still GUIDED and armed, no failsafe, at the target.
+    assert_eq!(mode, Mode::Guided);
+    assert!(armed && !fs.any(), "armed {armed}, failsafes {fs:?}");
+    let miss = (truth.north_m - 15.0).hypot(truth.east_m - 3.0);
+    assert!(miss < 2.0, "{miss:.2} m from the GUIDED target at 30 s");
+
+    // The flight log: one row per tick (no restart), the estimator's sample
+    // times on the loop clock (not the board's restarted one), never back.
+    let (h, rows) = csv_columns(&dir.path().join(crate::flight_log::FLIGHT_LOG_NAME));
+    let col = |n: &str| h.iter().position(|c| c == n).expect(n);
+    let (ct, cn, ci) = (col("t_s"), col("imu_samples"), col("imu_t_s"));
+    let mut last_t = f64::NEG_INFINITY;
+    let mut last_imu = f64::NEG_INFINITY;
+    let mut gap = 0.0f64;
+    for r in &rows {
+        let t: f64 = r[ct].parse().unwrap();
+        // The loop ran on: no restart, and at most the board's boot
+        // skipped (the loop jumps to where the rebooted board waits).
+        assert!(
+            last_t == f64::NEG_INFINITY || (t > last_t && t - last_t < 0.2),
+            "tick after {last_t} at {t}: the loop ran on"
+        );
+        last_t = t;
+        let n: u32 = r[cn].parse().unwrap();
+        if n > 0 {
+            let ti: f64 = r[ci].parse().unwrap();
+            assert!(
+                ti >= last_imu,
+                "IMU time went back at tick {t}: {ti} < {last_imu}"
+            );
+            assert!(
+                (t - ti).abs() < 0.03,
+                "IMU sample at loop time {ti} in tick {t}"
+            );
+            if last_imu.is_finite() {
+                gap = gap.max(ti - last_imu);
+            }
+            last_imu = ti;
+        }
+    }
+    assert!(last_t >= 29.0, "flight log up to {last_t}");
+    eprintln!(
+        "board reset at {reset_at} s: thrusters obeying again after {:.2} s, IMU gap {gap:.2} s, {miss:.2} m from the target at 30 s",
+        obeying - reset_at
+    );
+    // Sensors back within 1 s (the board boots for BOOT_TIME_S = 0.1 s).
+    assert!(
+        gap > 0.05 && gap < 1.0,
+        "longest time between IMU samples the estimator got {gap:.2} s"
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn board_handshake_battery_text_and_kill_switch_reach_the_link() {
+    let dir = tempfile::tempdir().unwrap();
+    let emu = emulator(dir.path(), false, Some(10.0));
+    let (_board, mut rx) = link(dir.path());
+    wait_event(&mut rx, "Connected", |e| matches!(e, BoardEvent::Connected)).await;
+    let BoardEvent::Version(v) = wait_event(&mut rx, "AUTOPILOT_VERSION", |e| {
+        matches!(e, BoardEvent::Version(_))
+    })
+    .await
+    else {
+        unreachable!()
+    };
+    assert_eq!(v, board_emulator::emulated_board_version());
+    assert!(v.compatible());
+    let BoardEvent::Battery(b) = wait_event(&mut rx, "BATTERY_STATUS", |e| {
+        matches!(e, BoardEvent::Battery(_))
+    })
+    .await
+    else {
+        unreachable!()
+    };
+    // A full 7S Li-ion pack at rest: 7 x 4.18 V less the hotel load's sag.
+    let m = board_emulator::BatteryModel::default();
+    let full = 7.0 * 4.18;
+    let rest = full - m.hotel_current_a * m.internal_resistance_ohm;
+    assert!(
+        (b.voltage_v - rest).abs() < 0.02,
+        "{} V at rest, model {rest:.3} V",
+        b.voltage_v
+    );
+    assert!((b.current_a.unwrap() - m.hotel_current_a).abs() < 0.02);
+    assert_eq!(b.remaining_pct, Some(100));
+    let BoardEvent::Heartbeat(h) = wait_event(&mut rx, "HEARTBEAT", |e| {
+        matches!(e, BoardEvent::Heartbeat(_))
+    })
+    .await
+    else {
+        unreachable!()
+    };
+    assert!(h.kill_switch_closed, "the kill switch starts closed");
+    emu.set_kill_switch(false);
+    wait_event(
+        &mut rx,
+        "HEARTBEAT with the switch open",
+        |e| matches!(e, BoardEvent::Heartbeat(h) if !h.kill_switch_closed),
+    )
+    .await;
+    wait_event(
+        &mut rx,
+        "STATUSTEXT about the switch",
+        |e| matches!(e, BoardEvent::Text(t) if t.text.contains("kill switch open")),
+    )
+    .await;
+    emu.stop();
+}
+
+#[test]
+fn battery_sags_with_thrust_and_drains_with_time() {
+    let m = board_emulator::BatteryModel {
+        initial_soc: 0.5,
+        ..Default::default()
+    };
+    let fwd = 119.7;
+    let mut rest = board_emulator::BatteryState::new(&m);
+    rest.step(&m, [0.0, 0.0], fwd, 0.02);
+    let mut full = board_emulator::BatteryState::new(&m);
+    full.step(&m, [fwd, fwd], fwd, 0.02);
+    // 1.2 kW at ~25.8 V is ~46 A more: 46 A x 0.04 ohm = 1.9 V of sag.
+    let sag = rest.voltage_v - full.voltage_v;
+    assert!((1.7..2.1).contains(&sag), "sag {sag:.3} V");
+    assert!((full.current_a - rest.current_a - 1200.0 / 25.0).abs() < 3.0);
+    // An hour of hotel load alone: 1.5 Ah of 40.
+    let mut idle = board_emulator::BatteryState::new(&m);
+    for _ in 0..3600 {
+        idle.step(&m, [0.0, 0.0], fwd, 1.0);
+    }
+    assert!(
+        (idle.consumed_mah - 1500.0).abs() < 5.0,
+        "{}",
+        idle.consumed_mah
+    );
+    assert!((idle.soc - (0.5 - 1.5 / 40.0)).abs() < 1e-3);
+    assert!(
+        idle.voltage_v < rest.voltage_v,
+        "the pack's voltage falls as it drains"
+    );
+}
+
+/// Every STATUSTEXT of the vehicle so far: (t_s, text).
+fn texts(v: &autopilot::vehicle::Vehicle) -> Vec<(f64, String)> {
+    v.events_since(0)
+        .0
+        .into_iter()
+        .filter_map(|e| match e.kind {
+            autopilot::vehicle::EventKind::StatusText { text, .. } => Some((e.t_s, text)),
+            _ => None,
+        })
+        .collect()
+}
+
+/// Waits (simulated time, wall backstop) until `f` holds on the vehicle; the time it did.
+async fn wait_vehicle(
+    s: &SitlSession,
+    what: &str,
+    until_s: f64,
+    mut f: impl FnMut(&autopilot::vehicle::Vehicle) -> bool,
+) -> f64 {
+    let clock = s.emulator.clock();
+    tokio::time::timeout(Duration::from_secs(90), async {
+        loop {
+            let now = clock.now_s();
+            if s.vehicle.with(|v| f(v)) {
+                return now;
+            }
+            assert!(now < until_s, "{what}: not by {until_s} s");
+            clock.sleep_until(now + 0.05).await;
+        }
+    })
+    .await
+    .unwrap_or_else(|_| panic!("{what}: wall-clock backstop"))
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn kill_switch_is_reported_and_refuses_arming_while_open() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = start_sitl(sitl_options(dir.path(), None), None)
+        .await
+        .expect("session");
+    wait_vehicle(&s, "pre-arm ok", 30.0, |v| v.prearm_failure().is_none()).await;
+    s.emulator.set_kill_switch(false);
+    let t_open = wait_vehicle(&s, "kill switch seen open", 60.0, |v| {
+        v.telemetry().observation.kill_switch == Some(false)
+    })
+    .await;
+    let (refusal, motors, said) = s
+        .vehicle
+        .with(|v| (v.arm(t_open, false), v.status().sensors.motors, texts(v)));
+    let e = refusal.expect_err("no arming with the kill switch open");
+    assert!(e.to_string().contains("PreArm: kill switch off"), "{e}");
+    assert!(
+        !motors,
+        "SYS_STATUS motor outputs unhealthy while the switch is open"
+    );
+    assert!(
+        said.iter().any(|(_, t)| t.starts_with("Kill switch off")),
+        "{said:?}"
+    );
+    assert!(
+        said.iter()
+            .any(|(_, t)| t == "board: kill switch open: thrusters stopped"),
+        "the board's own STATUSTEXT is forwarded with its prefix: {said:?}"
+    );
+    // Forced arming is the operator's call (ArduPilot's 21196): the board
+    // still keeps the thrusters stopped, on its own.
+    s.vehicle.with(|v| v.arm(t_open, true)).expect("force-arm");
+    s.vehicle
+        .with(|v| v.set_mode(t_open, Mode::Hold))
+        .expect("HOLD");
+    let clock = s.emulator.clock();
+    tokio::time::timeout(Duration::from_secs(60), clock.sleep_until(t_open + 2.0))
+        .await
+        .unwrap();
+    assert_eq!(
+        s.emulator.truth().command,
+        [0.0, 0.0],
+        "board: switch open, neutral"
+    );
+    s.vehicle.with(|v| v.disarm(t_open + 2.0, false)).unwrap();
+    s.emulator.set_kill_switch(true);
+    let t_closed = wait_vehicle(&s, "kill switch closed again", t_open + 10.0, |v| {
+        v.prearm_failure().is_none()
+    })
+    .await;
+    s.vehicle
+        .with(|v| v.arm(t_closed, false))
+        .expect("arming with the switch closed");
+    assert!(
+        s.vehicle.with(|v| texts(v)
+            .iter()
+            .any(|(_, t)| t.starts_with("Kill switch on"))),
+        "the switch closing is reported"
+    );
+    s.stop().await.expect("stopped");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn low_battery_under_way_triggers_rtl_after_the_timer() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut opts = sitl_options(dir.path(), None);
+    // A nearly empty, small pack: 7 x 3.45 V at 10 % charge; 720 As hold
+    // 4 % of it per 29 As drawn, so under way it crosses 23.5 V in seconds.
+    opts.cfg.sitl.battery = board_emulator::BatteryModel {
+        capacity_ah: 0.2,
+        initial_soc: 0.12,
+        ..Default::default()
+    };
+    opts.cfg.params.insert("BATT_LOW_VOLT".into(), 23.5);
+    opts.cfg.params.insert("BATT_LOW_TIMER".into(), 1.0);
+    opts.cfg.params.insert("BATT_FS_LOW_ACT".into(), 1.0); // RTL
+    // The first tick whose observation had the voltage low, on the loop's
+    // own clock (a hook runs at every tick, before that tick's observation).
+    let first_low = Arc::new(std::sync::Mutex::new(None::<f64>));
+    let mut guided = guided_hook();
+    let probe = first_low.clone();
+    let hook: runtime::TickHook = Box::new(move |t, v| {
+        guided(t, v);
+        let tel = v.telemetry();
+        let mut f = probe.lock().unwrap();
+        if f.is_none() && tel.observation.battery.is_some_and(|b| b.voltage_v < 23.5) {
+            *f = Some(tel.t_s);
+        }
+    });
+    let s = start_sitl(opts, Some(hook)).await.expect("session");
+    wait_vehicle(&s, "battery below BATT_LOW_VOLT", 40.0, |v| {
+        v.telemetry()
+            .observation
+            .battery
+            .is_some_and(|b| b.voltage_v < 23.5)
+    })
+    .await;
+    let low_at = first_low.lock().unwrap().expect("seen by the probe");
+    assert!(
+        low_at > 2.0,
+        "armed and under way first (low at {low_at:.2} s)"
+    );
+    let rtl_at = wait_vehicle(&s, "RTL", low_at + 10.0, |v| v.mode() == Mode::Rtl).await;
+    let (fs, said, bat) = s.vehicle.with(|v| {
+        (
+            v.failsafes(),
+            texts(v),
+            v.telemetry().observation.battery.unwrap(),
+        )
+    });
+    assert!(fs.battery, "battery failsafe raised");
+    let (t_fs, text) = said
+        .iter()
+        .find(|(_, t)| t.contains("battery low"))
+        .cloned()
+        .expect("the failsafe is announced");
+    assert!(text.contains("RTL"), "{text}");
+    // BATT_LOW_TIMER: 1 s below the threshold first, then at the next tick.
+    assert!(
+        t_fs - low_at >= 1.0 - 1e-9 && t_fs - low_at < 1.0 + 0.03,
+        "failsafe {:.2} s after the voltage fell below",
+        t_fs - low_at
+    );
+    assert!(rtl_at >= t_fs - 1e-9);
+    assert!(bat.current_a.is_some_and(|a| a > 1.0) && bat.remaining_pct.is_some());
+    s.stop().await.expect("stopped");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_board_of_another_protocol_major_is_refused_motors_neutral() {
+    let dir = tempfile::tempdir().unwrap();
+    let emu = board_emulator::spawn(board_emulator::EmulatorConfig {
+        version: mavlink_bridge::board::BoardVersion {
+            protocol: (2, 0, 0),
+            ..board_emulator::emulated_board_version()
+        },
+        ..emulator_config(dir.path(), false, Some(10.0))
+    })
+    .expect("emulator");
+    let (board, events) = link(dir.path());
+    let origin = GeoPoint::new(HOME[0], HOME[1], 0.0);
+    let vehicle = autopilot::vehicle::VehicleHandle::new(autopilot::vehicle::Vehicle::new(
+        origin,
+        autopilot::params::Params::default(),
+        autopilot::model::VesselParams::default(),
+    ));
+    let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+    let cfg = PipelineConfig::default();
+    let lp = tokio::spawn(runtime::run(
+        LoopConfig::default(),
+        cfg,
+        LoopIo {
+            clock: Arc::new(crate::clock::WallClock::new()),
+            board: board.clone(),
+            events,
+            vehicle: vehicle.clone(),
+            collisions: None,
+            shutdown: stop_rx,
+            status: None,
+            hook: None,
+            flight_log: None,
+        },
+    ));
+    let clock = emu.clock();
+    tokio::time::timeout(WAIT, clock.sleep_until(4.0))
+        .await
+        .expect("sim time");
+    let (alive, prearm, said) = vehicle.with(|v| {
+        (
+            v.telemetry().observation.board_alive,
+            v.prearm_failure(),
+            texts(v),
+        )
+    });
+    assert!(!alive, "a board of protocol 2 is never alive");
+    assert_eq!(prearm.as_deref(), Some("board not responding"));
+    assert!(
+        said.iter()
+            .any(|(_, t)| t.contains("protocol 2.0 refused") && t.contains("neutral")),
+        "{said:?}"
+    );
+    // Every command the board got was neutral.
+    assert_eq!(emu.truth().command, [0.0, 0.0]);
+    let _ = stop_tx.send(true);
+    let _ = lp.await;
     emu.stop();
 }

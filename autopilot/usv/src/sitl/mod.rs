@@ -566,6 +566,8 @@ pub async fn start_sitl(
         lockstep_timeout_s: 5.0,
         transport,
         truth: Some(truth_tx),
+        battery: cfg.sitl.battery,
+        version: board_emulator::emulated_board_version(),
     })
     .map_err(|e| CliError::Run(e.to_string()))?;
     // Lockstep: everyone on the plant's clock. Otherwise the autopilot runs
@@ -630,6 +632,14 @@ pub async fn start_sitl(
             e.unplug();
             c.sleep_until(t1).await;
             e.replug();
+        });
+    }
+    // Scripted board resets (clock restart without re-enumeration).
+    for &t in &cfg.sitl.board_resets_s {
+        let (e, c) = (emu.clone(), emu.clock());
+        tokio::spawn(async move {
+            c.sleep_until(t).await;
+            e.reset_board();
         });
     }
     let (shutdown, shutdown_rx) = watch::channel(false);
