@@ -11,6 +11,7 @@
 //! controller = "ida-pbc"          # CTRL_TYPE: "ida-pbc" (0) or "los-pid" (1)
 //! loop_rate_hz = 50.0             # LOOP_RATE_HZ
 //! arming_check = 1                # ARMING_CHECK
+//! sysid_thismav = 1               # SYSID_THISMAV
 //! alloc_surge_min = 0.2           # ALLOC_SURGE_MIN
 //! [ida_pbc]                       # IDA_*: kd1, kd2, s22_u, s22_r, delta_m, cg_comp, cg_comp_min_speed_m_s, cg_comp_sideslip,
 //!                                 #   cg_comp_yaw_frac, cg_comp_heading_bw_rad_s, zeta_sat_m
@@ -347,6 +348,10 @@ pub struct Params {
     pub loop_rate_hz: f64,
     /// ARMING_CHECK: bitmask of pre-arm checks, ArduPilot meaning: 0 none, 1 all.
     pub arming_check: u32,
+    /// SYSID_THISMAV: the vehicle's MAVLink system id, [1, 255]; every
+    /// ground-station frame carries it, and only messages addressed to it
+    /// (or to 0, broadcast) are obeyed. A change applies at once.
+    pub sysid_thismav: u8,
     /// ALLOC_SURGE_MIN: share of each thruster's forward limit kept for
     /// surge when forward surge is asked, [0, 0.9] (see [`crate::allocation`]).
     pub alloc_surge_min: f64,
@@ -374,6 +379,7 @@ impl Default for Params {
             controller: ControllerKind::IdaPbc,
             loop_rate_hz: 50.0,
             arming_check: 1,
+            sysid_thismav: 1,
             alloc_surge_min: 0.2,
             ida_pbc: IdaPbcGains::default(),
             observer: ObserverParams::default(),
@@ -559,6 +565,20 @@ static TABLE: &[Entry] = &[
         },
         get: |p| p.arming_check as f64,
         set: |p, v| p.arming_check = v as u32,
+    },
+    Entry {
+        spec: ParamSpec {
+            name: "SYSID_THISMAV",
+            field: "sysid_thismav",
+            unit: "",
+            min: 1.0,
+            max: 255.0,
+            default: 1.0,
+            kind: ParamKind::Int,
+            description: "MAVLink system id of this vehicle (applies at once)",
+        },
+        get: |p| f64::from(p.sysid_thismav),
+        set: |p, v| p.sysid_thismav = v.clamp(1.0, 255.0) as u8,
     },
     float!(
         "ALLOC_SURGE_MIN",
@@ -1518,6 +1538,7 @@ mod tests {
             "FENCE_ACTION",
             "FENCE_MARGIN",
             "ARMING_CHECK",
+            "SYSID_THISMAV",
             "LOS_POS_P",
             "LOS_SPD_P",
             "LOS_RAT_P",

@@ -157,7 +157,8 @@ pub enum LinkEvent {
         /// The frame.
         frame: RawFrame,
     },
-    /// The peer went away (TCP closed).
+    /// The peer went away (TCP closed, UDP source silent for
+    /// [`UDP_PEER_TIMEOUT`]).
     Disconnected {
         /// Its id.
         peer: PeerId,
@@ -357,13 +358,53 @@ pub async fn open(endpoint: &Endpoint, ctx: LinkCtx) -> Result<SocketAddr, Bridg
     }
 }
 
-/// UDP receive loop; `fixed` is the udpout target and its peer id.
+/// A udpin source that sends nothing for this long is forgotten (the
+/// service stops streaming to it): a ground station that went away, or a
+/// client that changed its source port.
+pub const UDP_PEER_TIMEOUT: Duration = Duration::from_secs(10);
+
+/// One UDP source of a udp task.
+struct UdpPeer {
+    id: PeerId,
+    dec: FrameDecoder,
+    last_rx: tokio::time::Instant,
+}
+
+/// UDP receive loop; `fixed` is the udpout target and its peer id (that
+/// peer is the configured target: it never expires).
 async fn udp_task(sock: Arc<UdpSocket>, fixed: Option<(SocketAddr, PeerId)>, ctx: LinkCtx) {
     let mut buf = vec![0u8; 65_536];
-    let mut peers: std::collections::HashMap<SocketAddr, (PeerId, FrameDecoder)> =
+    let mut peers: std::collections::HashMap<SocketAddr, UdpPeer> =
         std::collections::HashMap::new();
+    let mut sweep = tokio::time::interval(Duration::from_secs(1));
+    sweep.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     loop {
-        let (n, from) = match sock.recv_from(&mut buf).await {
+        let received = tokio::select! {
+            r = sock.recv_from(&mut buf) => r,
+            _ = sweep.tick() => {
+                let now = tokio::time::Instant::now();
+                let gone: Vec<SocketAddr> = peers
+                    .iter()
+                    .filter(|(_, p)| now.duration_since(p.last_rx) >= UDP_PEER_TIMEOUT)
+                    .map(|(a, _)| *a)
+                    .collect();
+                for a in gone {
+                    let Some(p) = peers.remove(&a) else { continue };
+                    if fixed.is_some_and(|(_, id)| id == p.id) {
+                        continue; // udpout: the target stays the peer
+                    }
+                    tracing::info!(
+                        "ground station udp peer {a} silent for {} s: forgotten",
+                        UDP_PEER_TIMEOUT.as_secs()
+                    );
+                    if ctx.events.send(LinkEvent::Disconnected { peer: p.id }).await.is_err() {
+                        return;
+                    }
+                }
+                continue;
+            }
+        };
+        let (n, from) = match received {
             Ok(x) => x,
             Err(e) if e.kind() == std::io::ErrorKind::ConnectionRefused => {
                 // ICMP port unreachable on udpout while no GCS listens: normal,
@@ -409,12 +450,26 @@ async fn udp_task(sock: Arc<UdpSocket>, fixed: Option<(SocketAddr, PeerId)>, ctx
                     }
                 };
                 if peers.len() > 64 {
-                    peers.clear();
+                    // A flood of sources: forget them all (each is told to
+                    // the service, so it stops streaming to them).
+                    for (_, p) in peers.drain() {
+                        if fixed.is_none_or(|(_, id)| id != p.id) {
+                            let _ = ctx
+                                .events
+                                .send(LinkEvent::Disconnected { peer: p.id })
+                                .await;
+                        }
+                    }
                 }
-                peers.entry(from).or_insert((id, FrameDecoder::new()))
+                peers.entry(from).or_insert(UdpPeer {
+                    id,
+                    dec: FrameDecoder::new(),
+                    last_rx: tokio::time::Instant::now(),
+                })
             }
         };
-        let (peer, dec) = (entry.0, &mut entry.1);
+        entry.last_rx = tokio::time::Instant::now();
+        let (peer, dec) = (entry.id, &mut entry.dec);
         dec.push(&buf[..n]);
         if !forward(dec, peer, &ctx).await {
             return;

@@ -155,8 +155,11 @@ async fn attitude_rate_hz(speedup: u64, session_ticks: bool) -> f64 {
         tap: Some(tap),
         ..GcsConfig::default()
     };
-    // An endpoint nobody talks to keeps the server running.
-    let _s = GcsServer::spawn(&["udpin:127.0.0.1:0".to_string()], vehicle(), config)
+    // Streams go to peers only: a udpout target is one from the start (and
+    // never expires); nobody reads it.
+    let gcs = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    let target = format!("udpout:{}", gcs.local_addr().unwrap());
+    let _s = GcsServer::spawn(&[target], vehicle(), config)
         .await
         .unwrap();
     let step_us = speedup * 1000;

@@ -5,7 +5,7 @@ use autopilot::vehicle::MissionType;
 use mavlink::MavlinkVersion;
 use mavlink::dialects::common::*;
 use mavlink_bridge::codec::RawFrame;
-use mavlink_bridge::gcs::{Out, Service, ServiceConfig};
+use mavlink_bridge::gcs::{Dest, Out, Payload, Service, ServiceConfig};
 
 mod common;
 use common::*;
@@ -155,6 +155,7 @@ fn too_many_items_is_no_space() {
 #[test]
 fn heartbeat_is_1_hz_in_simulated_time() {
     let mut s = Service::new(vehicle(), ServiceConfig::default(), 0.0);
+    s.peer_connected(0.0, PEER);
     let mut n = 0;
     let mut t = 0.0;
     for _ in 0..1000 {
@@ -256,4 +257,187 @@ fn gcs_heartbeat_loss_triggers_failsafe_statustext() {
         "{statuses:?}"
     );
     assert!(s.stats().gcs_heartbeats >= 1);
+}
+
+/// ATTITUDE messages sent to `peer` in `out`.
+fn attitudes_to(out: &[Out], peer: u64) -> usize {
+    out.iter()
+        .filter(|o| o.dest == Dest::Peer(peer))
+        .filter(|o| matches!(o.msg(), Some(MavMessage::ATTITUDE(_))))
+        .count()
+}
+
+fn radio_status(txbuf: u8) -> RawFrame {
+    let mut f = frame(&MavMessage::RADIO_STATUS(RADIO_STATUS_DATA {
+        rxerrors: 0,
+        fixed: 0,
+        rssi: 200,
+        remrssi: 190,
+        txbuf,
+        noise: 40,
+        remnoise: 42,
+    }));
+    // A SiK radio speaks as system 51, component 68.
+    f.system_id = 51;
+    f.component_id = 68;
+    f
+}
+
+/// Runs `secs` of 10 ms ticks from `*t`, a RADIO_STATUS with `txbuf` on
+/// `radio` once a second (as SiK firmware sends it); returns the ATTITUDE
+/// count per peer over the last 10 s.
+fn run_with_radio(
+    s: &mut Service,
+    t: &mut f64,
+    secs: u32,
+    txbuf: u8,
+    radio: u64,
+    other: u64,
+) -> (usize, usize) {
+    let (mut on_radio, mut on_other) = (0, 0);
+    let steps = secs * 100;
+    for k in 0..steps {
+        *t += 0.01;
+        if k % 100 == 0 {
+            s.handle_frame(*t, radio, &radio_status(txbuf));
+        }
+        let out = s.tick(*t);
+        if k >= steps.saturating_sub(1000) {
+            on_radio += attitudes_to(&out, radio);
+            on_other += attitudes_to(&out, other);
+        }
+    }
+    (on_radio, on_other)
+}
+
+#[test]
+fn radio_status_throttles_only_its_own_link_as_ardupilot() {
+    const RADIO: u64 = 1;
+    const WIFI: u64 = 2;
+    let mut s = Service::new(vehicle(), ServiceConfig::default(), 0.0);
+    s.peer_connected(0.0, RADIO);
+    s.peer_connected(0.0, WIFI);
+    let mut t = 0.0;
+    // A full radio buffer (txbuf 10 % < 20 %): +60 ms a second while under
+    // 2 s, so the slowdown stops at 2.04 s after 34 reports.
+    let (radio_n, wifi_n) = run_with_radio(&mut s, &mut t, 60, 10, RADIO, WIFI);
+    let slow = s.stream_slowdown_s(RADIO).unwrap();
+    assert!((slow - 2.04).abs() < 1e-9, "slowdown {slow} s, want 2.04 s");
+    assert_eq!(
+        s.stream_slowdown_s(WIFI),
+        Some(0.0),
+        "the other link is not slowed"
+    );
+    // ATTITUDE's 0.1 s interval becomes 2.14 s: 4 or 5 in 10 s; the other
+    // link keeps 10 Hz (99..=101 in 10 s).
+    assert!(
+        (4..=5).contains(&radio_n),
+        "{radio_n} ATTITUDE on the radio in 10 s"
+    );
+    assert!(
+        (99..=101).contains(&wifi_n),
+        "{wifi_n} ATTITUDE on the other link in 10 s"
+    );
+    // Half-full (txbuf 40 %): +20 ms per report, but no more above 2 s.
+    run_with_radio(&mut s, &mut t, 5, 40, RADIO, WIFI);
+    assert!((s.stream_slowdown_s(RADIO).unwrap() - 2.04).abs() < 1e-9);
+    // Between 50 % and 90 %: unchanged.
+    run_with_radio(&mut s, &mut t, 5, 70, RADIO, WIFI);
+    assert!((s.stream_slowdown_s(RADIO).unwrap() - 2.04).abs() < 1e-9);
+    // An empty buffer (txbuf 100 %): -40 ms while over 200 ms (46 reports),
+    // then -20 ms down to 0 (10 more): back to full rate within 60 s.
+    let (radio_n, _) = run_with_radio(&mut s, &mut t, 70, 100, RADIO, WIFI);
+    assert_eq!(s.stream_slowdown_s(RADIO), Some(0.0));
+    assert!(
+        (99..=101).contains(&radio_n),
+        "{radio_n} ATTITUDE in 10 s after the radio drained"
+    );
+}
+
+#[test]
+fn heartbeat_is_never_slowed_by_a_radio() {
+    let mut s = Service::new(vehicle(), ServiceConfig::default(), 0.0);
+    s.peer_connected(0.0, PEER);
+    let mut t = 0.0;
+    let mut n = 0;
+    for k in 0..6000 {
+        t += 0.01;
+        if k % 100 == 0 {
+            s.handle_frame(t, PEER, &radio_status(0));
+        }
+        let out = s.tick(t);
+        if k >= 5000 {
+            n += msgs(&out)
+                .iter()
+                .filter(|m| matches!(m, MavMessage::HEARTBEAT(_)))
+                .count();
+        }
+    }
+    assert!(
+        (9..=11).contains(&n),
+        "{n} heartbeats in 10 s on a full radio"
+    );
+}
+
+#[test]
+fn gcs_links_counts_peers_heard_within_the_window() {
+    let mut s = Service::new(vehicle(), ServiceConfig::default(), 0.0);
+    assert_eq!(s.gcs_links(0.0), 0);
+    s.handle_frame(0.0, 1, &frame(&gcs_heartbeat_msg()));
+    s.handle_frame(1.0, 2, &frame(&gcs_heartbeat_msg()));
+    // A RADIO_STATUS or any other message is not a ground station's heartbeat.
+    s.handle_frame(1.0, 3, &radio_status(100));
+    assert_eq!(s.gcs_links(1.5), 2);
+    // Peer 1's heartbeat is 3.5 s old at 3.5 s: beyond the 3 s window.
+    assert_eq!(s.gcs_links(3.5), 1);
+    assert_eq!(s.gcs_links(4.5), 0);
+    s.handle_frame(5.0, 2, &frame(&gcs_heartbeat_msg()));
+    assert_eq!(s.gcs_links(5.0), 1);
+    s.peer_disconnected(2);
+    assert_eq!(s.gcs_links(5.0), 0, "a disconnected peer is no link");
+}
+
+#[test]
+fn unsupported_request_message_is_acked_unsupported_without_statustext() {
+    let mut s = Service::new(vehicle(), ServiceConfig::default(), 0.0);
+    s.peer_connected(0.0, PEER);
+    // COMPONENT_INFORMATION (395), COMPONENT_METADATA (397), an unknown id.
+    for id in [395.0f32, 397.0, 60_000.0] {
+        let out = s.handle_frame(
+            0.5,
+            PEER,
+            &frame(&MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+                param1: id,
+                command: MavCmd::MAV_CMD_REQUEST_MESSAGE,
+                target_system: 1,
+                target_component: 1,
+                ..Default::default()
+            })),
+        );
+        let ack: Vec<_> = out
+            .iter()
+            .filter_map(|o| match &o.payload {
+                Payload::Raw {
+                    id: 77, payload, ..
+                } => Some((u16::from_le_bytes([payload[0], payload[1]]), payload[2])),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(
+            ack,
+            vec![(512, 3)],
+            "REQUEST_MESSAGE {id}: one COMMAND_ACK UNSUPPORTED"
+        );
+        // No STATUSTEXT now, nor queued for the next ticks.
+        let mut later = out.clone();
+        for k in 1..=10 {
+            later.extend(s.tick(0.5 + 0.01 * f64::from(k)));
+        }
+        assert!(
+            !msgs(&later)
+                .iter()
+                .any(|m| matches!(m, MavMessage::STATUSTEXT(_))),
+            "REQUEST_MESSAGE {id}: no STATUSTEXT"
+        );
+    }
 }

@@ -239,7 +239,10 @@ impl Service {
             }
             id::SET_MESSAGE_INTERVAL => {
                 let msg_id = p[0].max(0.0) as u32;
-                match self.streams.set_interval(now_s, msg_id, p[1]) {
+                match self
+                    .streams_of(now_s, peer)
+                    .set_interval(now_s, msg_id, p[1])
+                {
                     Ok(()) => Ok(()),
                     Err(reason) => Err(VehicleError::Denied(format!(
                         "SET_MESSAGE_INTERVAL: {reason}"
@@ -248,7 +251,8 @@ impl Service {
             }
             id::GET_MESSAGE_INTERVAL => {
                 let msg_id = p[0].max(0.0) as u32;
-                out.push(Out::to(peer, self.streams.message_interval(msg_id)));
+                let mi = self.streams_of(now_s, peer).message_interval(msg_id);
+                out.push(Out::to(peer, mi));
                 Ok(())
             }
             other => {
@@ -346,9 +350,10 @@ impl Service {
     pub(super) fn request_data_stream(
         &mut self,
         now_s: f64,
+        peer: PeerId,
         m: &REQUEST_DATA_STREAM_DATA,
     ) -> Vec<Out> {
-        self.streams.request_data_stream(
+        self.streams_of(now_s, peer).request_data_stream(
             now_s,
             m.req_stream_id as u8,
             m.req_message_rate,

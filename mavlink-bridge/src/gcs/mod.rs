@@ -7,14 +7,20 @@
 //! [`GcsServer`] runs it in a tokio task over the [`crate::link`] links.
 //!
 //! Conventions (ArduPilot Rover's, so QGroundControl's APM plugin, MAVSDK and
-//! MAVProxy treat the boat as a Rover boat): system 1, component 1; mission
+//! MAVProxy treat the boat as a Rover boat): system SYSID_THISMAV (default 1),
+//! component 1; mission
 //! seq 0 is home (uploaded seq 0 is ignored, downloads give the current home,
 //! it is never flown nor reported reached: the vehicle's item k is seq k + 1); messages addressed to target component 0 or 1 of
 //! system 0 or 1 are ours; replies are MAVLink 2 even to MAVLink 1 senders.
 //! Parameters are REAL32 with C-cast encoding (AUTOPILOT_VERSION advertises
 //! MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST; for REAL32 both encodings
-//! are the same bytes). Stream rates are global (one SET_MESSAGE_INTERVAL
-//! applies to every link), not per link as in ArduPilot.
+//! are the same bytes).
+//!
+//! Per-link state, as ArduPilot keeps per channel: each peer (a TCP client,
+//! a UDP source, a serial port) has its own stream rates
+//! (SET_MESSAGE_INTERVAL, REQUEST_DATA_STREAM and the RADIO_STATUS slowdown
+//! apply to the link they came on), its own TX sequence (in the server) and
+//! its own last GCS heartbeat time ([`Service::gcs_links`]).
 
 mod commands;
 mod ftp;
@@ -24,7 +30,7 @@ pub mod raw;
 mod server;
 mod telemetry;
 
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
 
 use autopilot::vehicle::VehicleHandle;
 use mavlink::dialects::common::{MavMessage, MavSeverity, STATUSTEXT_DATA};
@@ -33,11 +39,18 @@ use serde::Serialize;
 use crate::codec::RawFrame;
 use crate::link::PeerId;
 
-pub use server::{Clock, Direction, FrameTap, GcsConfig, GcsServer, KeySink, SleepUntil};
+pub use server::{
+    Clock, Direction, FrameTap, GcsConfig, GcsServer, KeySink, LinkWatch, SleepUntil,
+};
 pub use telemetry::default_intervals;
 
-/// Our MAVLink system id.
+/// Our default MAVLink system id (SYSID_THISMAV's default; the service
+/// uses the parameter's current value, [`Service::system_id`]).
 pub const SYSTEM_ID: u8 = 1;
+
+/// A peer counts as a ground-station link while its last GCS HEARTBEAT
+/// (1 Hz) is at most this old, s: one lost heartbeat is tolerated.
+pub const GCS_LINK_WINDOW_S: f64 = 3.0;
 /// Our component id (MAV_COMP_ID_AUTOPILOT1).
 pub const COMPONENT_ID: u8 = 1;
 
@@ -152,7 +165,10 @@ pub struct Service {
     config: ServiceConfig,
     vehicle: VehicleHandle,
     uploads: HashMap<PeerId, missions::Upload>,
-    streams: telemetry::Streams,
+    /// Stream schedule per peer.
+    streams: BTreeMap<PeerId, telemetry::Streams>,
+    /// Last GCS HEARTBEAT time per peer (vehicle clock, s).
+    gcs_heard: BTreeMap<PeerId, f64>,
     event_cursor: u64,
     boot_s: f64,
     stats: ServiceStats,
@@ -168,7 +184,8 @@ impl Service {
             config,
             vehicle,
             uploads: HashMap::new(),
-            streams: telemetry::Streams::new(now_s),
+            streams: BTreeMap::new(),
+            gcs_heard: BTreeMap::new(),
             event_cursor,
             boot_s: now_s,
             stats: ServiceStats::default(),
@@ -191,29 +208,80 @@ impl Service {
         &self.vehicle
     }
 
-    /// Forgets a disconnected peer (and its unfinished upload).
+    /// A new peer: it gets the default stream rates, starting at `now_s`
+    /// (HEARTBEAT at once). A peer first seen in [`Service::handle_frame`]
+    /// is added there.
+    pub fn peer_connected(&mut self, now_s: f64, peer: PeerId) {
+        self.streams
+            .entry(peer)
+            .or_insert_with(|| telemetry::Streams::new(now_s));
+    }
+
+    /// Forgets a disconnected peer (its streams, heartbeat time and
+    /// unfinished upload).
     pub fn peer_disconnected(&mut self, peer: PeerId) {
         self.uploads.remove(&peer);
+        self.streams.remove(&peer);
+        self.gcs_heard.remove(&peer);
+    }
+
+    /// Peers the service streams to.
+    pub fn peers(&self) -> impl Iterator<Item = PeerId> + '_ {
+        self.streams.keys().copied()
+    }
+
+    /// Ground-station links: peers whose last GCS HEARTBEAT is at most
+    /// [`GCS_LINK_WINDOW_S`] old at `now_s`.
+    pub fn gcs_links(&self, now_s: f64) -> usize {
+        self.gcs_heard
+            .values()
+            .filter(|t| now_s - **t <= GCS_LINK_WINDOW_S)
+            .count()
+    }
+
+    /// Time of the newest GCS HEARTBEAT from a connected peer (vehicle clock, s).
+    pub fn last_gcs_heartbeat_s(&self) -> Option<f64> {
+        self.gcs_heard.values().copied().reduce(f64::max)
+    }
+
+    /// The RADIO_STATUS slowdown of a peer's streams, s (None: unknown peer).
+    pub fn stream_slowdown_s(&self, peer: PeerId) -> Option<f64> {
+        self.streams.get(&peer).map(telemetry::Streams::slowdown_s)
+    }
+
+    fn streams_of(&mut self, now_s: f64, peer: PeerId) -> &mut telemetry::Streams {
+        self.streams
+            .entry(peer)
+            .or_insert_with(|| telemetry::Streams::new(now_s))
     }
 
     fn time_boot_ms(&self, now_s: f64) -> u32 {
         ((now_s - self.boot_s).max(0.0) * 1000.0) as u32
     }
 
-    fn for_us(target_system: u8, target_component: u8) -> bool {
-        (target_system == 0 || target_system == SYSTEM_ID)
+    /// Our system id: the SYSID_THISMAV parameter, read at every frame and
+    /// tick, so a change applies at once (the PARAM_VALUE confirming it
+    /// already carries the new id; ArduPilot applies it at reboot).
+    pub fn system_id(&self) -> u8 {
+        self.vehicle.lock().params().sysid_thismav.max(1)
+    }
+
+    fn for_us(sysid: u8, target_system: u8, target_component: u8) -> bool {
+        (target_system == 0 || target_system == sysid)
             && (target_component == 0 || target_component == COMPONENT_ID)
     }
 
     /// Handles one received frame.
     pub fn handle_frame(&mut self, now_s: f64, peer: PeerId, frame: &RawFrame) -> Vec<Out> {
         self.stats.frames += 1;
-        if frame.system_id == SYSTEM_ID && frame.component_id == COMPONENT_ID {
+        self.peer_connected(now_s, peer);
+        let sysid = self.system_id();
+        if frame.system_id == sysid && frame.component_id == COMPONENT_ID {
             return Vec::new(); // our own echo (e.g. a looped-back UDP broadcast)
         }
         // Messages carrying values the typed parser may refuse: raw first.
         if let Some(cmd) = raw::RawCommand::decode(frame) {
-            if !Self::for_us(cmd.target_system, cmd.target_component) {
+            if !Self::for_us(sysid, cmd.target_system, cmd.target_component) {
                 self.stats.not_for_us += 1;
                 return Vec::new();
             }
@@ -221,7 +289,7 @@ impl Service {
             return self.handle_command(now_s, peer, frame, &cmd);
         }
         if let Some(item) = raw::RawMissionItem::decode(frame) {
-            if !Self::for_us(item.target_system, item.target_component) {
+            if !Self::for_us(sysid, item.target_system, item.target_component) {
                 self.stats.not_for_us += 1;
                 return Vec::new();
             }
@@ -234,7 +302,7 @@ impl Service {
             Err(_) if frame.message_id == 23 => {
                 self.stats.parse_errors += 1;
                 match raw::param_set(frame) {
-                    Some(m) if Self::for_us(m.target_system, m.target_component) => {
+                    Some(m) if Self::for_us(sysid, m.target_system, m.target_component) => {
                         return self.param_set(now_s, peer, &m);
                     }
                     _ => return Vec::new(),
@@ -249,7 +317,7 @@ impl Service {
         if let (Some(ts), Some(tc)) = (
             mavlink::Message::target_system_id(&msg),
             mavlink::Message::target_component_id(&msg),
-        ) && !Self::for_us(ts, tc)
+        ) && !Self::for_us(sysid, ts, tc)
         {
             self.stats.not_for_us += 1;
             return Vec::new();
@@ -258,7 +326,7 @@ impl Service {
             mavlink::Message::target_system_id(&msg),
             mavlink::Message::target_component_id(&msg),
         ) && ts != 0
-            && ts != SYSTEM_ID
+            && ts != sysid
         {
             self.stats.not_for_us += 1;
             return Vec::new();
@@ -267,6 +335,7 @@ impl Service {
             MavMessage::HEARTBEAT(hb) => {
                 if hb.mavtype == mavlink::dialects::common::MavType::MAV_TYPE_GCS {
                     self.stats.gcs_heartbeats += 1;
+                    self.gcs_heard.insert(peer, now_s);
                     self.vehicle.lock().gcs_heartbeat(now_s);
                 }
                 Vec::new()
@@ -292,7 +361,12 @@ impl Service {
             MavMessage::SET_MODE(m) => self.set_mode_msg(now_s, peer, frame, &m),
             MavMessage::FILE_TRANSFER_PROTOCOL(m) => self.ftp(peer, frame, &m),
             MavMessage::SET_POSITION_TARGET_GLOBAL_INT(m) => self.position_target(now_s, peer, &m),
-            MavMessage::REQUEST_DATA_STREAM(m) => self.request_data_stream(now_s, &m),
+            MavMessage::REQUEST_DATA_STREAM(m) => self.request_data_stream(now_s, peer, &m),
+            MavMessage::RADIO_STATUS(m) => {
+                // From the telemetry radio on this link (SiK: system 51).
+                self.streams_of(now_s, peer).radio_status(m.txbuf);
+                Vec::new()
+            }
             _ => Vec::new(),
         }
     }
@@ -303,9 +377,23 @@ impl Service {
         let mut out = Vec::new();
         self.drain_events(now_s, &mut out);
         self.upload_timeouts(now_s, &mut out);
-        let due = self.streams.due(now_s);
-        for id in due {
-            out.extend(self.stream_message(now_s, id).into_iter().map(Out::all));
+        // Each peer on its own schedule; a message due on several links is
+        // built once per tick.
+        let mut built: BTreeMap<u32, Vec<MavMessage>> = BTreeMap::new();
+        let mut due_per_peer = Vec::new();
+        for (peer, streams) in self.streams.iter_mut() {
+            due_per_peer.push((*peer, streams.due(now_s)));
+        }
+        for (peer, due) in due_per_peer {
+            for id in due {
+                let msgs = match built.get(&id) {
+                    Some(m) => m,
+                    None => built
+                        .entry(id)
+                        .or_insert_with(|| self.stream_message(now_s, id)),
+                };
+                out.extend(msgs.iter().map(|m| Out::to(peer, m.clone())));
+            }
         }
         out
     }

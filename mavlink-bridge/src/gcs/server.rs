@@ -5,6 +5,7 @@ use std::future::Future;
 use std::net::SocketAddr;
 use std::pin::Pin;
 use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::time::Duration;
 
 use autopilot::vehicle::VehicleHandle;
@@ -13,7 +14,7 @@ use mavlink::dialects::common::MavMessage;
 use tokio::sync::mpsc;
 use tokio::task::JoinHandle;
 
-use super::{COMPONENT_ID, Dest, Out, Payload, SYSTEM_ID, Service, ServiceConfig, ServiceStats};
+use super::{COMPONENT_ID, Dest, Out, Payload, Service, ServiceConfig, ServiceStats};
 use crate::BridgeError;
 use crate::codec::{LinkStats, RawFrame, encode_v2, encode_v2_raw};
 use crate::link::{self, Endpoint, LinkCtx, LinkEvent, PeerIds, PeerTx, SharedStats};
@@ -70,6 +71,50 @@ pub struct GcsServer {
     local_addrs: Vec<SocketAddr>,
     link_stats: Arc<SharedStats>,
     service_stats: Arc<std::sync::Mutex<ServiceStats>>,
+    links: Arc<LinkCounts>,
+}
+
+/// Peer counts the service task publishes.
+#[derive(Debug)]
+struct LinkCounts {
+    /// Peers heard a GCS HEARTBEAT from within [`super::GCS_LINK_WINDOW_S`].
+    gcs: AtomicUsize,
+    /// Connected peers.
+    peers: AtomicUsize,
+    /// Age of the newest GCS HEARTBEAT from any peer, ms; `u64::MAX` = none yet.
+    last_heartbeat_age_ms: AtomicU64,
+}
+
+impl Default for LinkCounts {
+    fn default() -> Self {
+        Self {
+            gcs: AtomicUsize::new(0),
+            peers: AtomicUsize::new(0),
+            last_heartbeat_age_ms: AtomicU64::new(u64::MAX),
+        }
+    }
+}
+
+/// A cheap, cloneable view of a running server's ground-station links (for
+/// a dashboard), updated by the service task every tick.
+#[derive(Clone, Debug)]
+pub struct LinkWatch(Arc<LinkCounts>);
+
+impl LinkWatch {
+    /// Peers that sent a GCS HEARTBEAT within the last
+    /// [`super::GCS_LINK_WINDOW_S`] s of the vehicle clock.
+    pub fn gcs_links(&self) -> usize {
+        self.0.gcs.load(Ordering::Relaxed)
+    }
+
+    /// Seconds since the newest GCS HEARTBEAT on any link (vehicle clock);
+    /// `None` before the first.
+    pub fn last_heartbeat_age_s(&self) -> Option<f64> {
+        match self.0.last_heartbeat_age_ms.load(Ordering::Relaxed) {
+            u64::MAX => None,
+            ms => Some(ms as f64 * 1e-3),
+        }
+    }
 }
 
 impl std::fmt::Debug for GcsServer {
@@ -214,12 +259,13 @@ impl GcsServer {
         };
         let service = Service::new(vehicle, config.service, clock());
         let service_stats = Arc::new(std::sync::Mutex::new(ServiceStats::default()));
+        let links = Arc::new(LinkCounts::default());
         if config.signing_key.is_some() {
             tracing::info!("MAVLink 2 signing on: unsigned frames are dropped on every link");
         }
         let sender = Sender {
             peers: BTreeMap::new(),
-            seq: 0,
+            tap_seq: 0,
             stats: link_stats.clone(),
             tap: config.tap,
             signer: config.signing_key.map(|k| Signer::new(k, OUR_LINK_ID)),
@@ -233,12 +279,14 @@ impl GcsServer {
             ticker,
             sender,
             service_stats.clone(),
+            links.clone(),
         ));
         Ok(GcsServer {
             task,
             local_addrs,
             link_stats,
             service_stats,
+            links,
         })
     }
 
@@ -256,6 +304,23 @@ impl GcsServer {
     /// Service counters (updated every tick).
     pub fn service_stats(&self) -> ServiceStats {
         *self.service_stats.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// Ground-station links: peers that sent a GCS HEARTBEAT within the last
+    /// [`super::GCS_LINK_WINDOW_S`] s of the vehicle clock (updated every tick).
+    pub fn gcs_links(&self) -> usize {
+        self.links.gcs.load(Ordering::Relaxed)
+    }
+
+    /// A view of the link counts that outlives borrows of the server.
+    pub fn link_watch(&self) -> LinkWatch {
+        LinkWatch(self.links.clone())
+    }
+
+    /// Connected peers (TCP clients, UDP sources not yet expired, udpout
+    /// targets, serial ports), whether or not they sent a heartbeat.
+    pub fn peers(&self) -> usize {
+        self.links.peers.load(Ordering::Relaxed)
     }
 
     /// Outgoing frames dropped because a peer was too slow.
@@ -357,9 +422,18 @@ impl DropLog {
     }
 }
 
-struct Sender {
-    peers: BTreeMap<u64, PeerTx>,
+/// One connected peer: where its frames go and its own TX sequence (each
+/// link counts its frames, so a client sees no gaps for frames that went
+/// to others).
+struct PeerOut {
+    tx: PeerTx,
     seq: u8,
+}
+
+struct Sender {
+    peers: BTreeMap<u64, PeerOut>,
+    /// Sequence of frames tapped while no peer is connected.
+    tap_seq: u8,
     stats: Arc<SharedStats>,
     tap: Option<FrameTap>,
     signer: Option<Signer>,
@@ -367,46 +441,66 @@ struct Sender {
     drop_log: DropLog,
 }
 
+/// Encodes (and signs) one message with a sequence number and system id.
+fn encode(o: &Payload, seq: u8, sysid: u8, signer: Option<&mut Signer>) -> Vec<u8> {
+    use mavlink::Message;
+    let (mut bytes, extra) = match o {
+        Payload::Msg(m) => (
+            encode_v2(seq, sysid, COMPONENT_ID, m),
+            MavMessage::extra_crc(m.message_id()),
+        ),
+        Payload::Raw {
+            id,
+            extra_crc,
+            payload,
+        } => (
+            encode_v2_raw(seq, sysid, COMPONENT_ID, *id, *extra_crc, payload),
+            *extra_crc,
+        ),
+    };
+    if let Some(s) = signer {
+        s.sign(&mut bytes, extra, signing::timestamp_now());
+    }
+    bytes
+}
+
 impl Sender {
-    fn send(&mut self, outs: Vec<Out>) {
-        use mavlink::Message;
+    /// Sends each message to its peer(s), as system `sysid`: encoded once per
+    /// peer with that peer's sequence; the tap gets the first encoding.
+    fn send(&mut self, outs: Vec<Out>, sysid: u8) {
         for o in outs {
-            let (mut bytes, extra) = match &o.payload {
-                Payload::Msg(m) => (
-                    encode_v2(self.seq, SYSTEM_ID, COMPONENT_ID, m),
-                    MavMessage::extra_crc(m.message_id()),
-                ),
-                Payload::Raw {
-                    id,
-                    extra_crc,
-                    payload,
-                } => (
-                    encode_v2_raw(self.seq, SYSTEM_ID, COMPONENT_ID, *id, *extra_crc, payload),
-                    *extra_crc,
-                ),
+            let targets: Vec<u64> = match o.dest {
+                Dest::Peer(p) => self
+                    .peers
+                    .contains_key(&p)
+                    .then_some(p)
+                    .into_iter()
+                    .collect(),
+                Dest::All => self.peers.keys().copied().collect(),
             };
-            if let Some(s) = self.signer.as_mut() {
-                s.sign(&mut bytes, extra, signing::timestamp_now());
+            let mut tapped = false;
+            for p in targets {
+                let Some(peer) = self.peers.get_mut(&p) else {
+                    continue;
+                };
+                let bytes = encode(&o.payload, peer.seq, sysid, self.signer.as_mut());
+                peer.seq = peer.seq.wrapping_add(1);
+                if let Some(tap) = &self.tap
+                    && !tapped
+                {
+                    tap(Direction::Sent, &bytes);
+                    tapped = true;
+                }
+                if !peer.tx.send(bytes) {
+                    self.stats.count_tx_drop();
+                }
             }
-            self.seq = self.seq.wrapping_add(1);
-            if let Some(tap) = &self.tap {
+            if let Some(tap) = &self.tap
+                && !tapped
+            {
+                let bytes = encode(&o.payload, self.tap_seq, sysid, self.signer.as_mut());
+                self.tap_seq = self.tap_seq.wrapping_add(1);
                 tap(Direction::Sent, &bytes);
-            }
-            match o.dest {
-                Dest::Peer(p) => {
-                    if let Some(tx) = self.peers.get(&p)
-                        && !tx.send(bytes)
-                    {
-                        self.stats.count_tx_drop();
-                    }
-                }
-                Dest::All => {
-                    for tx in self.peers.values() {
-                        if !tx.send(bytes.clone()) {
-                            self.stats.count_tx_drop();
-                        }
-                    }
-                }
             }
         }
     }
@@ -428,11 +522,11 @@ impl Sender {
 
     /// SETUP_SIGNING (id 256): a new key, accepted only over a signed link
     /// (the frame already passed [`Sender::admit`] with the current key).
-    fn setup_signing(&mut self, f: &RawFrame) {
+    fn setup_signing(&mut self, f: &RawFrame, sysid: u8) {
         let Ok(MavMessage::SETUP_SIGNING(m)) = f.parse() else {
             return;
         };
-        if !Service::for_us(m.target_system, m.target_component) {
+        if !Service::for_us(sysid, m.target_system, m.target_component) {
             return;
         }
         let Some(s) = self.signer.as_mut() else {
@@ -516,9 +610,14 @@ async fn run(
     mut ticker: Ticker,
     mut sender: Sender,
     service_stats: Arc<std::sync::Mutex<ServiceStats>>,
+    links: Arc<LinkCounts>,
 ) {
     let publish = |sender: &Sender, service: &Service| {
         *service_stats.lock().unwrap_or_else(|p| p.into_inner()) = sender.stats_of(service);
+        links
+            .gcs
+            .store(service.gcs_links(clock()), Ordering::Relaxed);
+        links.peers.store(sender.peers.len(), Ordering::Relaxed);
     };
     loop {
         tokio::select! {
@@ -527,14 +626,18 @@ async fn run(
                 match ev {
                     LinkEvent::Connected { peer, tx, description } => {
                         tracing::info!("ground station connected: {description}");
-                        sender.peers.insert(peer, tx);
-                        // Identify at once so the client need not wait a second.
+                        sender.peers.insert(peer, PeerOut { tx, seq: 0 });
+                        // Its own streams; the first (a HEARTBEAT) goes at
+                        // once so the client need not wait a second.
+                        let now = clock();
+                        service.peer_connected(now, peer);
                         let hb = Out { dest: Dest::Peer(peer), payload: Payload::Msg(Box::new(service.heartbeat())) };
-                        sender.send(vec![hb]);
+                        sender.send(vec![hb], service.system_id());
                     }
                     LinkEvent::Disconnected { peer } => {
                         sender.peers.remove(&peer);
                         service.peer_disconnected(peer);
+                        publish(&sender, &service);
                     }
                     LinkEvent::Frame { peer, frame } => {
                         if !sender.admit(&frame) {
@@ -544,13 +647,13 @@ async fn run(
                                 tap(Direction::Received, &frame_bytes(&frame));
                             }
                             if frame.message_id == SETUP_SIGNING_ID {
-                                sender.setup_signing(&frame);
+                                sender.setup_signing(&frame, service.system_id());
                             }
                             let outs = service.handle_frame(clock(), peer, &frame);
                             // Published before the answer goes out, so whoever
                             // sees the answer also sees it counted.
                             publish(&sender, &service);
-                            sender.send(outs);
+                            sender.send(outs, service.system_id());
                         }
                     }
                 }
@@ -558,7 +661,7 @@ async fn run(
             _ = ticker.wait() => {
                 service.set_link_errors(sender.stats.get().errors());
                 let outs = service.tick(clock());
-                sender.send(outs);
+                sender.send(outs, service.system_id());
                 publish(&sender, &service);
             }
         }

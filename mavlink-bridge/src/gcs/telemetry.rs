@@ -41,13 +41,21 @@ fn streamable(id: u32) -> bool {
     default_intervals().iter().any(|(i, _)| *i == id) || id == MISSION_ITEM_REACHED_DATA::ID
 }
 
-/// Stream schedule.
-#[derive(Debug)]
+/// Stream schedule of one link (one peer: a TCP client, a UDP source, a
+/// serial port), as ArduPilot keeps one per channel: SET_MESSAGE_INTERVAL
+/// and REQUEST_DATA_STREAM from a ground station change its own link only.
+#[derive(Clone, Debug)]
 pub(super) struct Streams {
     /// Interval per message, s; `None` = disabled.
     interval_s: BTreeMap<u32, Option<f64>>,
     next_s: BTreeMap<u32, f64>,
+    /// Added to every stream interval (except HEARTBEAT's) when a radio
+    /// reports its transmit buffer filling (RADIO_STATUS), s.
+    slowdown_s: f64,
 }
+
+/// Most a radio's RADIO_STATUS can slow each stream: 2 s, as ArduPilot.
+pub(super) const MAX_SLOWDOWN_S: f64 = 2.0;
 
 /// Fastest stream rate accepted: 50 Hz.
 const MIN_INTERVAL_S: f64 = 0.02;
@@ -64,7 +72,41 @@ impl Streams {
             .enumerate()
             .map(|(k, (i, _))| (i, now_s + 0.01 * k as f64))
             .collect();
-        Self { interval_s, next_s }
+        Self {
+            interval_s,
+            next_s,
+            slowdown_s: 0.0,
+        }
+    }
+
+    /// Current RADIO_STATUS slowdown added to each stream interval, s.
+    pub(super) fn slowdown_s(&self) -> f64 {
+        self.slowdown_s
+    }
+
+    /// RADIO_STATUS from a telemetry radio on this link: adaptive software
+    /// flow control on `txbuf`, the radio's free transmit buffer in percent.
+    /// The steps are ArduPilot's (libraries/GCS_MAVLink/GCS_Common.cpp,
+    /// GCS_MAVLINK::handle_radio_status): below 20 % slow down a lot
+    /// (+60 ms), below 50 % a little (+20 ms), both while under 2 s; above
+    /// 95 % speed up a lot (-40 ms) while over 200 ms, above 90 % a little
+    /// (-20 ms) down to 0. SiK firmware sends RADIO_STATUS about once a
+    /// second, so a full buffer reaches the 2 s cap in ~35 s.
+    pub(super) fn radio_status(&mut self, txbuf: u8) {
+        let s = &mut self.slowdown_s;
+        // Steps in ms as integers, so repeated steps land on exact values.
+        let mut ms = (*s * 1000.0).round() as i64;
+        let max_ms = (MAX_SLOWDOWN_S * 1000.0) as i64;
+        if txbuf < 20 && ms < max_ms {
+            ms += 60;
+        } else if txbuf < 50 && ms < max_ms {
+            ms += 20;
+        } else if txbuf > 95 && ms > 200 {
+            ms -= 40;
+        } else if txbuf > 90 && ms != 0 {
+            ms -= 20;
+        }
+        *s = ms.max(0) as f64 * 1e-3;
     }
 
     /// Messages due at `now_s`; reschedules them.
@@ -75,6 +117,13 @@ impl Streams {
             let next = self.next_s.entry(*id).or_insert(now_s);
             if now_s >= *next {
                 due.push(*id);
+                // ArduPilot adds the slowdown to every interval but the
+                // heartbeat's (the GCS must keep seeing the vehicle).
+                let iv = if *id == HEARTBEAT_DATA::ID {
+                    *iv
+                } else {
+                    iv + self.slowdown_s
+                };
                 // Keep the phase; skip missed periods after a stall.
                 *next += iv;
                 if *next < now_s {
