@@ -273,6 +273,31 @@ mod tests {
     use super::*;
 
     #[test]
+    fn board_resets_and_battery_are_read_and_checked() {
+        let c = UsvConfig::from_toml_str(
+            "[sitl]\nboard_resets_s = [6.0, 40.5]\n[sitl.battery]\ncapacity_ah = 2.5\n",
+            Path::new("x.toml"),
+        )
+        .unwrap();
+        assert_eq!(c.sitl.board_resets_s, vec![6.0, 40.5]);
+        assert_eq!(c.sitl.battery.capacity_ah, 2.5);
+        assert_eq!(c.sitl.battery.cells, 7, "the rest keeps its defaults");
+        for (text, key) in [
+            ("[sitl]\nboard_resets_s = [-1.0]\n", "sitl.board_resets_s"),
+            ("[sitl.battery]\ninitial_soc = 1.5\n", "sitl.battery"),
+        ] {
+            let e = UsvConfig::from_toml_str(text, Path::new("x.toml"))
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(key), "{e}");
+        }
+        let e = UsvConfig::from_toml_str("[sitl.battery]\nvolts = 3\n", Path::new("x.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("volts"), "unknown keys are refused by name: {e}");
+    }
+
+    #[test]
     fn empty_file_is_all_defaults() {
         let c = UsvConfig::from_toml_str("", Path::new("x.toml")).unwrap();
         assert!(c.sitl.lockstep);
