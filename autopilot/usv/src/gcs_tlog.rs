@@ -92,6 +92,11 @@ impl GcsTlogServer {
         self.server.local_addrs()
     }
 
+    /// The ground-station link counts, for the dashboard.
+    pub fn link_watch(&self) -> mavlink_bridge::gcs::LinkWatch {
+        self.server.link_watch()
+    }
+
     /// Stops the server and flushes the .tlog.
     pub fn abort(&self) {
         self.server.abort();

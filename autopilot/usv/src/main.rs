@@ -21,6 +21,7 @@ mod gcs_tlog;
 mod identify;
 mod logging;
 mod param_file;
+mod realtime;
 mod runtime;
 mod signing_key;
 mod sim;
@@ -86,6 +87,11 @@ pub struct SitlArgs {
     /// applied after the configuration and the stored parameter file.
     #[arg(long)]
     pub params: Option<PathBuf>,
+    /// Do not ask for real-time scheduling (SCHED_FIFO, mlockall) of the
+    /// autopilot threads; by default it is asked for whenever the run is
+    /// paced to the wall clock (`usv run`, `usv sitl` at --speedup 1).
+    #[arg(long = "no-rt")]
+    pub no_rt: bool,
 }
 
 /// Flags of `usv run` (a contract for outside tests, docs/architecture.md).
@@ -111,6 +117,11 @@ pub struct RunArgs {
     /// applied after the configuration and the stored parameter file.
     #[arg(long)]
     pub params: Option<PathBuf>,
+    /// Do not ask for real-time scheduling (SCHED_FIFO, mlockall) of the
+    /// autopilot threads; by default it is asked for whenever the run is
+    /// paced to the wall clock (`usv run`, `usv sitl` at --speedup 1).
+    #[arg(long = "no-rt")]
+    pub no_rt: bool,
 }
 
 fn main() -> ExitCode {

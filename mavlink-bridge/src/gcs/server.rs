@@ -614,9 +614,12 @@ async fn run(
 ) {
     let publish = |sender: &Sender, service: &Service| {
         *service_stats.lock().unwrap_or_else(|p| p.into_inner()) = sender.stats_of(service);
-        links
-            .gcs
-            .store(service.gcs_links(clock()), Ordering::Relaxed);
+        let now = clock();
+        links.gcs.store(service.gcs_links(now), Ordering::Relaxed);
+        let age_ms = service
+            .last_gcs_heartbeat_s()
+            .map_or(u64::MAX, |t| ((now - t).max(0.0) * 1e3) as u64);
+        links.last_heartbeat_age_ms.store(age_ms, Ordering::Relaxed);
         links.peers.store(sender.peers.len(), Ordering::Relaxed);
     };
     loop {

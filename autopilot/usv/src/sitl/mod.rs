@@ -25,6 +25,7 @@ use crate::flight_log::{FLIGHT_LOG_NAME, FlightLogger};
 use crate::gcs_tlog::GcsTlogServer;
 use crate::logging::{self, Tlog, TruthCsv};
 use crate::param_file;
+use crate::realtime::{Realtime, RtStatus};
 use crate::runtime::{self, LoopConfig, LoopIo, LoopReport, Percentiles};
 use crate::signing_key::{self, SigningKey};
 use crate::sim::CliError;
@@ -52,22 +53,41 @@ fn cfg_err(e: impl std::fmt::Display) -> CliError {
 
 /// `usv sitl`.
 pub fn run_sitl(args: &SitlArgs) -> Result<(), CliError> {
-    let rt = tokio::runtime::Builder::new_multi_thread()
+    // Real-time priority only when paced to the wall clock at 1x: a
+    // SCHED_FIFO simulation running flat out would starve the machine.
+    // (A config that does not load is reported by sitl_main.)
+    let lockstep = UsvConfig::load(args.config.as_deref()).map_or(true, |c| c.sitl.lockstep);
+    let paced = !lockstep || args.speedup == 1.0;
+    let why_not = if args.no_rt {
+        Some("--no-rt")
+    } else if !paced {
+        Some("not paced to the wall clock (lockstep at --speedup other than 1)")
+    } else {
+        None
+    };
+    let realtime = Realtime::new(why_not.is_none(), why_not);
+    let rt = runtime_with(&realtime)?;
+    rt.block_on(sitl_main(args, realtime))
+}
+
+/// The process's tokio runtime: two workers, each asking for real-time
+/// priority as it starts when `realtime` says so ([`crate::realtime`]).
+fn runtime_with(realtime: &Arc<Realtime>) -> Result<tokio::runtime::Runtime, CliError> {
+    let r = realtime.clone();
+    tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
+        .on_thread_start(move || r.on_thread_start())
         .build()
-        .map_err(|e| CliError::Run(format!("tokio runtime: {e}")))?;
-    rt.block_on(sitl_main(args))
+        .map_err(|e| CliError::Run(format!("tokio runtime: {e}")))
 }
 
 /// `usv run`.
 pub fn run_real(args: &RunArgs) -> Result<(), CliError> {
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .map_err(|e| CliError::Run(format!("tokio runtime: {e}")))?;
-    rt.block_on(run_main(args))
+    let why_not = args.no_rt.then_some("--no-rt");
+    let realtime = Realtime::new(why_not.is_none(), why_not);
+    let rt = runtime_with(&realtime)?;
+    rt.block_on(run_main(args, realtime))
 }
 
 /// `--speedup N`: N simulated seconds per wall second; 0, inf or >= 1e6
@@ -423,7 +443,7 @@ fn spawn_board_signals(emu: board_emulator::EmulatorHandle, signals: BoardSignal
 }
 
 /// Prints the timing figures and writes `timing.json` into the run folder.
-fn report_timing(run_dir: &Path, report: &LoopReport, board: &BoardLink) {
+fn report_timing(run_dir: &Path, report: &LoopReport, board: &BoardLink, rt: &RtStatus) {
     let lat: Vec<f64> = board
         .stats()
         .latencies_ns()
@@ -435,16 +455,20 @@ fn report_timing(run_dir: &Path, report: &LoopReport, board: &BoardLink) {
     let json = serde_json::json!({
         "loop": report,
         "sensor_to_command_latency_s": latency,
+        "realtime": rt,
         "board_bad_frames": decode.bad_frames(),
         "board_bytes_skipped": decode.bytes_skipped,
         "board_frames_ok": decode.frames_ok,
     });
     eprintln!(
-        "usv: {} ticks, sim speed {:.1}x; sensor->command latency median {:.3} ms p99 {:.3} ms; jitter median {:.3} ms p99 {:.3} ms max {:.3} ms; tick compute median {:.3} ms; board bad frames {}",
+        "usv: {} ticks, sim speed {:.1}x; scheduling {}{}; sensor->command latency median {:.3} ms p99 {:.3} ms max {:.3} ms; jitter median {:.3} ms p99 {:.3} ms max {:.3} ms; tick compute median {:.3} ms; board bad frames {}",
         report.ticks,
         report.sim_speed,
+        rt.policy,
+        if rt.memory_locked { " + mlockall" } else { "" },
         latency.median * 1e3,
         latency.p99 * 1e3,
+        latency.max * 1e3,
         report.jitter_s.median * 1e3,
         report.jitter_s.p99 * 1e3,
         report.jitter_s.max * 1e3,
@@ -607,6 +631,7 @@ pub async fn start_sitl(
         &shore,
         data_dir(&opts.param_path),
         opts.run_dir.parent().map(Path::to_path_buf),
+        gcs.link_watch(),
     )
     .await?;
 
@@ -690,7 +715,7 @@ impl SitlSession {
     }
 }
 
-async fn sitl_main(args: &SitlArgs) -> Result<(), CliError> {
+async fn sitl_main(args: &SitlArgs, realtime: Arc<Realtime>) -> Result<(), CliError> {
     let mut stop = shutdown_on_signal();
     let signals = board_signals();
     let cfg = UsvConfig::load(args.config.as_deref()).map_err(cfg_err)?;
@@ -763,11 +788,11 @@ async fn sitl_main(args: &SitlArgs) -> Result<(), CliError> {
     let _ = stop.wait_for(|&s| s).await;
     let board = session.board.clone();
     let report = session.stop().await?;
-    report_timing(&run_dir, &report, &board);
+    report_timing(&run_dir, &report, &board, &realtime.status());
     Ok(())
 }
 
-async fn run_main(args: &RunArgs) -> Result<(), CliError> {
+async fn run_main(args: &RunArgs, realtime: Arc<Realtime>) -> Result<(), CliError> {
     let stop = shutdown_on_signal();
     let cfg = UsvConfig::load(args.config.as_deref()).map_err(cfg_err)?;
     // A bad --params file is refused before waiting for the board.
@@ -824,6 +849,7 @@ async fn run_main(args: &RunArgs) -> Result<(), CliError> {
         &ShoreMap::default(),
         data_dir(&param_path),
         run_dir.parent().map(Path::to_path_buf),
+        gcs.link_watch(),
     )
     .await?;
     let saver = spawn_param_saver(vehicle.clone(), param_path.clone(), params_now);
@@ -860,7 +886,7 @@ async fn run_main(args: &RunArgs) -> Result<(), CliError> {
     .await
     .map_err(|e| CliError::Run(e.to_string()))?;
     saver.finish().await;
-    report_timing(&run_dir, &report, &board);
+    report_timing(&run_dir, &report, &board, &realtime.status());
     drop(gcs);
     Ok(())
 }
@@ -906,15 +932,39 @@ async fn first_fix(addr: &BoardAddress) -> [f64; 2] {
     std::future::pending().await
 }
 
+/// Feeds the GCS server's link counts to the dashboard every publish period
+/// (the task ends with the API).
+fn spawn_gcs_link_feed(
+    api: &Arc<web_api::handle::HandleApi>,
+    links: mavlink_bridge::gcs::LinkWatch,
+) -> tokio::task::JoinHandle<()> {
+    let weak = Arc::downgrade(api);
+    tokio::spawn(async move {
+        let mut tick = tokio::time::interval(web_api::handle::PUBLISH_PERIOD);
+        tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+        loop {
+            tick.tick().await;
+            let Some(api) = weak.upgrade() else { return };
+            api.set_gcs_links(web_api::handle::GcsLinks {
+                count: links.gcs_links() as u32,
+                last_heartbeat_s: links.last_heartbeat_age_s(),
+            });
+        }
+    })
+}
+
 /// Starts the REST API and dashboard (web-api) on the same vehicle handle the
 /// ground stations use; `None` when `--http off`. The API token is taken from
-/// `USV_API_TOKEN`, else `<data_dir>/api-token` (generated on loopback).
+/// `USV_API_TOKEN`, else `<data_dir>/api-token` (generated on loopback). The
+/// dashboard's ground-station count comes from `links` (peers heard a GCS
+/// heartbeat from within the last 3 s), refreshed with each snapshot.
 async fn start_http(
     addr: Option<SocketAddr>,
     vehicle: &VehicleHandle,
     shore: &ShoreMap,
     data_dir: &Path,
     runs_dir: Option<PathBuf>,
+    links: mavlink_bridge::gcs::LinkWatch,
 ) -> Result<Option<SocketAddr>, CliError> {
     let Some(addr) = addr else { return Ok(None) };
     let config = web_api::ApiConfig::for_address(addr, data_dir)
@@ -941,6 +991,7 @@ async fn start_http(
         .collect();
     let api = web_api::handle::HandleApi::new(vehicle.clone(), runs_dir, shore_dto);
     api.spawn_publisher();
+    spawn_gcs_link_feed(&api, links);
     let api: Arc<dyn web_api::VehicleApi> = api;
     tokio::spawn(async move {
         if let Err(e) = web_api::serve_on(listener, api, config, std::future::pending()).await {
@@ -953,6 +1004,57 @@ async fn start_http(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The dashboard counts ground stations heard a GCS heartbeat from
+    /// within 3 s: a pymavlink-like client sending one shows as 1, a second
+    /// as 2, and the count falls back once they stop.
+    #[tokio::test(start_paused = true)]
+    async fn dashboard_counts_ground_stations_heard() {
+        use mavlink::dialects::common::*;
+        use web_api::VehicleApi;
+        let vehicle = VehicleHandle::new(autopilot::vehicle::Vehicle::new(
+            GeoPoint::new(47.0, 8.0, 0.0),
+            autopilot::params::Params::default(),
+            autopilot::model::VesselParams::default(),
+        ));
+        let gcs = mavlink_bridge::gcs::GcsServer::spawn(
+            &["udpin:127.0.0.1:0".to_string()],
+            vehicle.clone(),
+            mavlink_bridge::gcs::GcsConfig::default(),
+        )
+        .await
+        .unwrap();
+        let api = web_api::handle::HandleApi::new(vehicle, None, Vec::new());
+        let _feed = spawn_gcs_link_feed(&api, gcs.link_watch());
+        let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode: 0,
+            mavtype: MavType::MAV_TYPE_GCS,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+            base_mode: MavModeFlag::empty(),
+            system_status: MavState::MAV_STATE_ACTIVE,
+            mavlink_version: 3,
+        });
+        let frame = mavlink_bridge::codec::encode_v2(1, 255, 190, &hb);
+        let to = gcs.local_addrs()[0];
+        let a = tokio::net::UdpSocket::bind("127.0.0.1:0").await.unwrap();
+        let b = tokio::net::UdpSocket::bind("127.0.0.1:0").await.unwrap();
+        let count = |api: &web_api::handle::HandleApi| api.status().link.gcs_count;
+        assert_eq!(count(&api), 0, "nobody heard yet");
+        a.send_to(&frame, to).await.unwrap();
+        tokio::time::sleep(Duration::from_millis(500)).await;
+        assert_eq!(count(&api), 1);
+        let age = api.status().link.gcs_last_heartbeat_s.unwrap();
+        assert!((0.0..=0.6).contains(&age), "last heartbeat {age} s ago");
+        for _ in 0..4 {
+            a.send_to(&frame, to).await.unwrap();
+            b.send_to(&frame, to).await.unwrap();
+            tokio::time::sleep(Duration::from_secs(1)).await;
+        }
+        assert_eq!(count(&api), 2, "two ground stations at 1 Hz");
+        // Both stop: after more than 3 s neither counts.
+        tokio::time::sleep(Duration::from_secs(4)).await;
+        assert_eq!(count(&api), 0);
+    }
 
     #[test]
     fn speedup_zero_and_infinity_mean_flat_out() {
