@@ -24,6 +24,7 @@ pub mod ident;
 pub mod model;
 pub mod nav;
 pub mod observer;
+pub mod param_text;
 pub mod params;
 pub mod pipeline;
 pub mod state;

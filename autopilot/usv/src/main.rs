@@ -1,11 +1,12 @@
 //! `usv`: the autopilot service and its simulators.
 //!
-//! One binary, six subcommands: `run` (real boat, board on a serial port),
+//! One binary, seven subcommands: `run` (real boat, board on a serial port),
 //! `sitl` (rapier2d plant + emulated board + autopilot + ground-station links),
 //! `sim` (headless lockstep batch run with CSV/JSON/SVG output), `sweep`
 //! (several `sim` runs overlaid, the paper's Figs. 6-7), `envelope` (the
 //! shipped gains over a box of truth boats, loop rates, starts and faults)
-//! and `identify` (the nominal model fitted to logs).
+//! `identify` (the nominal model fitted to logs) and `tune` (robust gains
+//! for a vessel file).
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -26,6 +27,7 @@ mod runtime;
 mod signing_key;
 mod sim;
 mod sitl;
+mod tune;
 
 /// Command line of the `usv` binary.
 #[derive(Debug, Parser)]
@@ -49,6 +51,8 @@ enum Command {
     Envelope(envelope::EnvelopeArgs),
     /// Fit the nominal vessel model to logs (estimates and asked thrust); writes a vessel TOML.
     Identify(identify::IdentifyArgs),
+    /// Robust gains for a vessel file: CMA-ES on the p90 CG RMS over truth draws; writes a parameter file and a report.
+    Tune(tune::TuneArgs),
     /// Software in the loop: simulated boat and board, real autopilot and links.
     Sitl(SitlArgs),
     /// The autopilot on a real boat: board on a serial port.
@@ -131,6 +135,7 @@ fn main() -> ExitCode {
         Command::Sweep(args) => sim::run_sweep(&args),
         Command::Envelope(args) => envelope::run_envelope(&args),
         Command::Identify(args) => identify::run_identify(&args),
+        Command::Tune(args) => tune::run_tune(&args),
         Command::Sitl(args) => sitl::run_sitl(&args),
         Command::Run(args) => sitl::run_real(&args),
     };

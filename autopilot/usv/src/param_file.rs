@@ -83,18 +83,7 @@ pub fn at_line(path: &Path, l: &ParamLine, error: impl std::fmt::Display) -> Str
     )
 }
 
-/// One parameter line of a file.
-#[derive(Clone, Debug, PartialEq)]
-pub struct ParamLine {
-    /// 1-based line number.
-    pub line: usize,
-    /// MAVLink name as written.
-    pub name: String,
-    /// The value as written, in f64 (`usv sim` uses it unrounded).
-    pub value: f64,
-    /// The value as MAVLink's REAL32, parsed from the text.
-    pub value_f32: f32,
-}
+pub use autopilot::param_text::ParamLine;
 
 /// Parses `NAME VALUE` lines (also `NAME,VALUE`, as ArduPilot's .parm files).
 pub fn parse(text: &str, path: &Path) -> Result<BTreeMap<String, f32>, ParamFileError> {
@@ -104,46 +93,15 @@ pub fn parse(text: &str, path: &Path) -> Result<BTreeMap<String, f32>, ParamFile
         .collect())
 }
 
-/// Parses every parameter line with its number, in file order: `NAME VALUE`,
-/// `NAME,VALUE` or QGroundControl's `VEHICLE_ID COMPONENT_ID NAME VALUE TYPE`
-/// (tabs); `#` starts a comment.
+/// Parses every parameter line with its number, in file order
+/// ([`autopilot::param_text::parse_lines`]: `NAME VALUE`, `NAME,VALUE` or
+/// QGroundControl's five columns); the error names the file.
 pub fn parse_lines(text: &str, path: &Path) -> Result<Vec<ParamLine>, ParamFileError> {
-    let mut out = Vec::new();
-    for (i, raw) in text.lines().enumerate() {
-        let line = raw.split('#').next().unwrap_or("").trim();
-        if line.is_empty() {
-            continue;
-        }
-        let bad = || ParamFileError::Syntax {
-            path: path.to_path_buf(),
-            line: i + 1,
-            text: raw.to_string(),
-        };
-        let parts: Vec<&str> = line
-            .split(|c: char| c.is_whitespace() || c == ',')
-            .filter(|s| !s.is_empty())
-            .collect();
-        let is_int = |s: &str| s.parse::<u32>().is_ok();
-        let (name, value) = match parts[..] {
-            [name, value] => (name, value),
-            [sys, comp, name, value, kind] if is_int(sys) && is_int(comp) && is_int(kind) => {
-                (name, value)
-            }
-            _ => return Err(bad()),
-        };
-        let value_f32: f32 = value.parse().map_err(|_| bad())?;
-        let value_f64: f64 = value.parse().map_err(|_| bad())?;
-        if name.len() > 16 || !value_f32.is_finite() || !value_f64.is_finite() {
-            return Err(bad());
-        }
-        out.push(ParamLine {
-            line: i + 1,
-            name: name.to_string(),
-            value: value_f64,
-            value_f32,
-        });
-    }
-    Ok(out)
+    autopilot::param_text::parse_lines(text).map_err(|e| ParamFileError::Syntax {
+        path: path.to_path_buf(),
+        line: e.line,
+        text: e.text,
+    })
 }
 
 /// MAV_PARAM_TYPE_REAL32: every parameter goes over MAVLink as REAL32.

@@ -250,9 +250,6 @@ pub fn vessel_toml(fit: &Fit, vessel: &VesselParams, logs: &[PathBuf]) -> Result
 
 /// Loads a vessel TOML: a `[pipeline.model]` table (as `usv identify` writes
 /// it, or a whole `--config` file) or the bare `VesselParams` fields.
-// The loader for commands taking a vessel file (`usv tune --vessel`); until
-// one lands, only the round-trip test calls it.
-#[cfg_attr(not(test), allow(dead_code))]
 pub fn load_vessel_toml(path: &Path) -> Result<VesselParams, CliError> {
     let name = path.display();
     let text = std::fs::read_to_string(path)
