@@ -372,6 +372,10 @@ pub struct GnssReading {
     pub yaw_rad: Option<f64>,
     /// Satellites used.
     pub satellites: u8,
+    /// GPS_FIX_TYPE number as sent (keeps STATIC and PPP apart from 3D).
+    pub fix_type: u8,
+    /// Horizontal dilution of precision (`None` when flagged ignored or not finite).
+    pub hdop: Option<f64>,
 }
 
 /// Thrust the board reports as applied (ACTUATOR_OUTPUT_STATUS), N.
@@ -565,6 +569,11 @@ pub fn decode_gnss(m: &GPS_INPUT_DATA, home: &GeoPoint) -> Result<GnssReading, B
         speed_acc_m_s: speed_acc,
         yaw_rad,
         satellites: m.satellites_visible,
+        fix_type: m.fix_type as u8,
+        hdop: (!ign.contains(GpsInputIgnoreFlags::GPS_INPUT_IGNORE_FLAG_HDOP)
+            && m.hdop.is_finite()
+            && m.hdop >= 0.0)
+            .then_some(f64::from(m.hdop)),
     })
 }
 

@@ -539,7 +539,8 @@ async fn every_command_is_acked() {
         (
             MavCmd::MAV_CMD_DO_SET_MISSION_CURRENT,
             [9.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-            MavResult::MAV_RESULT_DENIED,
+            // Out of range: FAILED, as the command's definition says.
+            MavResult::MAV_RESULT_FAILED,
         ),
         (
             MavCmd::MAV_CMD_NAV_TAKEOFF,

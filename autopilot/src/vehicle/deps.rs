@@ -62,3 +62,57 @@ pub fn build_path(
         .ok()
         .map(|r| Box::new(r) as Box<dyn Reference>)
 }
+
+/// Constant velocity from a point (a GUIDED velocity target); with
+/// `decel_m_s2`, slowing down along the same line to rest instead.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct VelocityRef {
+    /// Start [north, east], m.
+    pub p0_m: Vector2<f64>,
+    /// Velocity at t = 0, m/s.
+    pub v_m_s: Vector2<f64>,
+    /// Deceleration to rest, m/s² (`None`: keep the velocity).
+    pub decel_m_s2: Option<f64>,
+}
+
+impl Reference for VelocityRef {
+    fn sample(&self, t_s: f64) -> RefSample {
+        let t = t_s.max(0.0);
+        match self.decel_m_s2.filter(|a| *a > 0.0) {
+            None => RefSample {
+                pos_m: self.p0_m + self.v_m_s * t,
+                vel_m_s: self.v_m_s,
+                ..Default::default()
+            },
+            Some(a) => {
+                let speed = self.v_m_s.norm();
+                if speed < 1e-9 {
+                    return RefSample {
+                        pos_m: self.p0_m,
+                        ..Default::default()
+                    };
+                }
+                let dir = self.v_m_s / speed;
+                let stop = speed / a;
+                if t >= stop {
+                    RefSample {
+                        pos_m: self.p0_m + dir * (speed * speed / (2.0 * a)),
+                        ..Default::default()
+                    }
+                } else {
+                    RefSample {
+                        pos_m: self.p0_m + self.v_m_s * t - dir * (0.5 * a * t * t),
+                        vel_m_s: self.v_m_s - dir * (a * t),
+                        acc_m_s2: -dir * a,
+                        ..Default::default()
+                    }
+                }
+            }
+        }
+    }
+    fn duration_s(&self) -> Option<f64> {
+        self.decel_m_s2
+            .filter(|a| *a > 0.0)
+            .map(|a| self.v_m_s.norm() / a)
+    }
+}

@@ -25,7 +25,18 @@ pub mod cmd {
     pub const NAV_LOITER_TIME: u16 = 19;
     /// MAV_CMD_NAV_RETURN_TO_LAUNCH: go home, station-keep there (mission ends).
     pub const NAV_RETURN_TO_LAUNCH: u16 = 20;
-    /// MAV_CMD_DO_CHANGE_SPEED: param2 speed m/s (-1 or 0 = no change).
+    /// MAV_CMD_NAV_DELAY: station-keep where the boat is for param1 seconds
+    /// (time-of-day delays, param1 = -1, are refused).
+    pub const NAV_DELAY: u16 = 93;
+    /// MAV_CMD_CONDITION_DELAY: the DO items after it (up to the next NAV
+    /// item) run param1 seconds later, as ArduPilot's conditions gate DO
+    /// commands; the boat keeps driving.
+    pub const CONDITION_DELAY: u16 = 112;
+    /// MAV_CMD_DO_JUMP: go to the item at wire seq param1 (home = 0, so the
+    /// list index param1 - 1), param2 times (-1 = forever).
+    pub const DO_JUMP: u16 = 177;
+    /// MAV_CMD_DO_CHANGE_SPEED: param2 speed m/s; -1 (or 0) = no change,
+    /// -2 = back to the default (WP_SPEED), as the command's definition says.
     pub const DO_CHANGE_SPEED: u16 = 178;
     /// MAV_CMD_DO_SET_HOME: param1 1 = current position, else x/y.
     pub const DO_SET_HOME: u16 = 179;
@@ -133,6 +144,7 @@ impl MissionItem {
                 | cmd::NAV_LOITER_TURNS
                 | cmd::NAV_LOITER_TIME
                 | cmd::NAV_RETURN_TO_LAUNCH
+                | cmd::NAV_DELAY
         )
     }
 
@@ -219,6 +231,9 @@ pub fn check_item(
             cmd::NAV_LOITER_TURNS,
             cmd::NAV_LOITER_TIME,
             cmd::NAV_RETURN_TO_LAUNCH,
+            cmd::NAV_DELAY,
+            cmd::CONDITION_DELAY,
+            cmd::DO_JUMP,
             cmd::DO_CHANGE_SPEED,
             cmd::DO_SET_HOME,
         ],
@@ -289,15 +304,36 @@ pub fn check_item(
         reason,
     };
     match item.command {
+        cmd::NAV_WAYPOINT if p[0].is_finite() && p[0] < 0.0 => {
+            Err(bad(1, p[0], "hold time >= 0 s"))
+        }
         cmd::NAV_WAYPOINT if p[1].is_nan() || p[1] < 0.0 => {
             Err(bad(2, p[1], "acceptance radius >= 0 m"))
         }
+        cmd::NAV_DELAY if p[0].is_nan() || p[0] < 0.0 => Err(bad(
+            1,
+            p[0],
+            "delay >= 0 s (time-of-day delays are not supported)",
+        )),
+        cmd::CONDITION_DELAY if p[0].is_nan() || p[0] < 0.0 => Err(bad(1, p[0], "delay >= 0 s")),
+        cmd::DO_JUMP if p[0].is_nan() || p[0] < 1.0 || p[0].fract() != 0.0 => {
+            Err(bad(1, p[0], "target seq, an integer >= 1 (seq 0 is home)"))
+        }
+        cmd::DO_JUMP if p[1].is_nan() || p[1] < -1.0 || p[1].fract() != 0.0 => Err(bad(
+            2,
+            p[1],
+            "repeat count, an integer >= 0, or -1 for forever",
+        )),
         cmd::NAV_LOITER_TIME if p[0].is_nan() || p[0] < 0.0 => {
             Err(bad(1, p[0], "loiter time >= 0 s"))
         }
         cmd::NAV_LOITER_TURNS if p[0].is_nan() || p[0] <= 0.0 => Err(bad(1, p[0], "turns > 0")),
-        cmd::DO_CHANGE_SPEED if p[1].is_nan() || (p[1] < 0.0 && p[1] != -1.0) => {
-            Err(bad(2, p[1], "speed >= 0 m/s, or -1 for no change"))
+        cmd::DO_CHANGE_SPEED if p[1].is_nan() || (p[1] < 0.0 && p[1] != -1.0 && p[1] != -2.0) => {
+            Err(bad(
+                2,
+                p[1],
+                "speed >= 0 m/s, -1 for no change or -2 for the default",
+            ))
         }
         cmd::NAV_FENCE_POLYGON_VERTEX_INCLUSION | cmd::NAV_FENCE_POLYGON_VERTEX_EXCLUSION
             if p[0].is_nan() || p[0] < 3.0 || p[0].fract() != 0.0 =>
@@ -320,6 +356,17 @@ pub fn check_list(items: &[MissionItem], mission_type: MissionType) -> Result<()
     }
     for (i, it) in items.iter().enumerate() {
         check_item(i as u16, it, mission_type)?;
+        if it.command == cmd::DO_JUMP {
+            let target = jump_target(it);
+            if usize::from(target) >= items.len() || target == i as u16 {
+                return Err(MissionError::InvalidParam {
+                    seq: i as u16,
+                    param: 1,
+                    value: f64::from(it.params[0]),
+                    reason: "jump target must be another item of the mission",
+                });
+            }
+        }
     }
     if mission_type == MissionType::Fence {
         // Polygon groups must be complete: n consecutive items of the same kind.
@@ -348,6 +395,48 @@ pub fn check_list(items: &[MissionItem], mission_type: MissionType) -> Result<()
         }
     }
     Ok(())
+}
+
+/// The list index a DO_JUMP goes to (param1 is a wire seq, home = 0).
+pub fn jump_target(item: &MissionItem) -> u16 {
+    (item.params[0].max(1.0) as u16).saturating_sub(1)
+}
+
+/// Executions done so far of each DO_JUMP, by list index.
+pub type JumpCounts = std::collections::BTreeMap<u16, u16>;
+
+/// Most items [`walk`] visits before it gives up (a jump loop without a NAV item).
+const WALK_LIMIT: usize = 100_000;
+
+/// Walks the non-NAV items from index `from` as a mission run does: follows
+/// DO_JUMPs while their repeat count lasts (counting in `jumps`), collects
+/// the other DO and CONDITION items in order, and stops at the next NAV
+/// item. Returns (those items' indices, the NAV item's index; `None` at the
+/// end of the mission or in a jump loop that never reaches a NAV item).
+pub fn walk(items: &[MissionItem], from: u16, jumps: &mut JumpCounts) -> (Vec<u16>, Option<u16>) {
+    let mut dos = Vec::new();
+    let mut i = from;
+    for _ in 0..WALK_LIMIT {
+        let Some(it) = items.get(usize::from(i)) else {
+            return (dos, None);
+        };
+        if it.is_nav() {
+            return (dos, Some(i));
+        }
+        if it.command == cmd::DO_JUMP {
+            let done = jumps.entry(i).or_insert(0);
+            let repeat = it.params[1];
+            if repeat < 0.0 || f32::from(*done) < repeat {
+                *done = done.saturating_add(1);
+                i = jump_target(it);
+                continue;
+            }
+        } else {
+            dos.push(i);
+        }
+        i += 1;
+    }
+    (dos, None)
 }
 
 /// Builds the fence zones from a checked FENCE list; `to_ne` maps

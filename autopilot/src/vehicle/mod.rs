@@ -46,6 +46,19 @@ use mission::cmd;
 /// (the flat-earth frame's range, [`crate::geo::to_global`]).
 pub const MAX_RANGE_M: f64 = 100_000.0;
 
+/// Two GUIDED targets closer than this are the same one, m.
+pub const SAME_TARGET_M: f64 = 0.01;
+/// Two GUIDED velocity targets closer than this are the same one, m/s.
+pub const SAME_VELOCITY_M_S: f64 = 0.01;
+/// A GUIDED velocity target older than this is dropped and the boat slows
+/// to rest, s (ArduPilot Rover's guided timeout).
+pub const GUIDED_VEL_TIMEOUT_S: f64 = 3.0;
+/// Joystick input older than this is dropped: motors neutral, s.
+pub const MANUAL_TIMEOUT_S: f64 = 0.5;
+
+/// Period of the "PreArm:" reports while disarmed, s (ArduPilot's PREARM_DISPLAY_PERIOD).
+pub const PREARM_REPORT_PERIOD_S: f64 = 30.0;
+
 /// ArduPilot's force-arm / force-disarm magic number (COMPONENT_ARM_DISARM param2).
 pub const FORCE_ARM_MAGIC: f32 = 21196.0;
 
@@ -181,6 +194,10 @@ pub struct Observation {
     pub kill_switch: Option<bool>,
     /// The board's battery monitor (`None`: not reported).
     pub battery: Option<Battery>,
+    /// The GNSS receiver's latest fix as the board reported it (`None`
+    /// before the first one).
+    #[serde(default)]
+    pub gnss: Option<GnssFixReport>,
 }
 
 /// The battery as the board measures it.
@@ -194,6 +211,27 @@ pub struct Battery {
     pub consumed_mah: Option<f64>,
     /// State of charge, % (`None`: not estimated).
     pub remaining_pct: Option<u8>,
+}
+
+/// A GNSS receiver's fix as the board reported it (GPS_INPUT), for GPS_RAW_INT.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct GnssFixReport {
+    /// GPS_FIX_TYPE number (0 no GPS, 1 no fix, 2 2D, 3 3D, 4 DGPS, 5 RTK float, 6 RTK fixed, ...).
+    pub fix_type: u8,
+    /// Satellites visible.
+    pub satellites: u8,
+    /// Horizontal dilution of precision (`None` when the receiver gives none).
+    pub hdop: Option<f64>,
+    /// Latitude, degrees.
+    pub lat_deg: f64,
+    /// Longitude, degrees.
+    pub lon_deg: f64,
+    /// Horizontal position accuracy, 1 sigma, m.
+    pub h_acc_m: Option<f64>,
+    /// Ground velocity [north, east], m/s.
+    pub vel_ne_m_s: Option<[f64; 2]>,
+    /// Seconds since the fix arrived (the loop's clock).
+    pub age_s: f64,
 }
 
 /// Active failsafes, each a reason the vehicle left its commanded behaviour.
@@ -336,6 +374,14 @@ pub enum PlanKind {
         /// The spec (built against the origin and [`Vehicle::trajectory_limits`]).
         spec: TrajectorySpec,
     },
+    /// GUIDED pursuit: the reference point and velocity, stepped every tick
+    /// towards the target (a velocity, a moving position, or rest) within
+    /// WP_ACCEL and the path speed. Used when a target arrives while the
+    /// reference moves, so targets streamed at 10 Hz never restart it.
+    Pursuit {
+        /// The state at `t_s`.
+        state: PursuitState,
+    },
     /// Following a smooth path through targets.
     Path {
         /// Start [north, east], m.
@@ -343,6 +389,61 @@ pub enum PlanKind {
         /// The targets in order.
         targets: Vec<PathTarget>,
     },
+}
+
+/// Reference state of a GUIDED pursuit ([`PlanKind::Pursuit`]).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PursuitState {
+    /// Vehicle time of the state, s.
+    pub t_s: f64,
+    /// Reference point [north, east], m.
+    pub pos_m: Vector2<f64>,
+    /// Reference velocity, m/s.
+    pub vel_m_s: Vector2<f64>,
+}
+
+impl PursuitState {
+    /// Steps to `t_s` towards `goal`: a point to stop at (speed limited to
+    /// `cruise` and to sqrt(2 a d) so it brakes in time) or a velocity.
+    /// The velocity changes by at most `accel` per second: it is continuous
+    /// whatever the goal does.
+    fn step(&mut self, t_s: f64, goal: PursuitGoal, cruise: f64, accel: f64) {
+        let dt = t_s - self.t_s;
+        if dt.is_nan() || dt <= 0.0 {
+            return;
+        }
+        self.t_s = t_s;
+        let want = match goal {
+            PursuitGoal::Point(p) => {
+                let to = p - self.pos_m;
+                let d = to.norm();
+                if d < 0.02 && self.vel_m_s.norm() <= accel * dt {
+                    self.pos_m = p;
+                    self.vel_m_s = Vector2::zeros();
+                    return;
+                }
+                let speed = cruise.min((2.0 * accel * d).sqrt());
+                to.try_normalize(1e-9)
+                    .map_or(Vector2::zeros(), |u| u * speed)
+            }
+            PursuitGoal::Velocity(v) => v,
+        };
+        let dv = want - self.vel_m_s;
+        let max = accel * dt;
+        self.vel_m_s += if dv.norm() > max {
+            dv * (max / dv.norm())
+        } else {
+            dv
+        };
+        self.pos_m += self.vel_m_s * dt;
+    }
+}
+
+/// What a pursuit steers to.
+#[derive(Clone, Copy, Debug)]
+enum PursuitGoal {
+    Point(Vector2<f64>),
+    Velocity(Vector2<f64>),
 }
 
 /// One target of a path.
@@ -395,13 +496,36 @@ impl std::fmt::Debug for Plan {
 }
 
 /// Mission execution state in AUTO.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 struct MissionRun {
     current: u16,
     started: bool,
     complete: bool,
-    /// Station keeping at a loiter item until this time (`Some(inf)` = unlimited).
+    /// Station keeping at a loiter item, a waypoint's hold time or a
+    /// NAV_DELAY until this time (`Some(inf)` = unlimited).
     loiter_until_s: Option<f64>,
+    /// DO_JUMP executions so far (reset by a new mission or a mission reset).
+    #[serde(default)]
+    jumps: mission::JumpCounts,
+    /// DO items held back by a CONDITION_DELAY: run at this time, s.
+    #[serde(default)]
+    deferred: Option<(f64, Vec<u16>)>,
+}
+
+/// Mission, fence, rally and home as stored across restarts.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct StoredPlans {
+    /// Home (RTL target).
+    pub home: Option<GeoPoint>,
+    /// MISSION items (home not included).
+    #[serde(default)]
+    pub mission: Vec<MissionItem>,
+    /// FENCE items.
+    #[serde(default)]
+    pub fence: Vec<MissionItem>,
+    /// RALLY items.
+    #[serde(default)]
+    pub rally: Vec<MissionItem>,
 }
 
 /// The vehicle.
@@ -428,6 +552,16 @@ pub struct Vehicle {
     /// Speed set by DO_CHANGE_SPEED, m/s (`None` = WP_SPEED).
     speed_override_m_s: Option<f64>,
     guided_target_m: Option<Vector2<f64>>,
+    /// GUIDED velocity target [north, east], m/s, and when it was last given, s.
+    #[serde(default)]
+    guided_vel: Option<(Vector2<f64>, f64)>,
+    /// GUIDED cruise speed a position target asked for, m/s (`None` = path speed).
+    #[serde(default)]
+    guided_speed_m_s: Option<f64>,
+    /// Joystick input in MANUAL: when it came, s, and [left, right]
+    /// normalised thruster commands in [-1, 1].
+    #[serde(default)]
+    manual: Option<(f64, [f64; 2])>,
     /// Trajectory uploaded over the REST API, waiting to be started.
     #[serde(default)]
     pending_trajectory: Option<TrajectorySpec>,
@@ -449,6 +583,12 @@ pub struct Vehicle {
     nav_was_usable: bool,
     /// Vehicle time of the last ground-station heartbeat, s.
     last_gcs_s: Option<f64>,
+    /// When the last periodic "PreArm:" text went out, s.
+    #[serde(default)]
+    last_prearm_report_s: Option<f64>,
+    /// Fence breaches since start, and the time of the latest, s (FENCE_STATUS).
+    #[serde(default)]
+    fence_breaches: (u16, Option<f64>),
     telemetry: Telemetry,
     events: EventLog,
     /// Number of mission uploads accepted (MISSION_CURRENT.mission_id style).
@@ -489,6 +629,9 @@ impl Vehicle {
             run: MissionRun::default(),
             speed_override_m_s: None,
             guided_target_m: None,
+            guided_vel: None,
+            guided_speed_m_s: None,
+            manual: None,
             pending_trajectory: None,
             active_trajectory: None,
             trajectory_revision: 0,
@@ -497,6 +640,8 @@ impl Vehicle {
             failsafes: Failsafes::default(),
             nav_was_usable: false,
             last_gcs_s: None,
+            last_prearm_report_s: None,
+            fence_breaches: (0, None),
             telemetry: Telemetry::default(),
             events: EventLog::default(),
             mission_version: 0,
@@ -722,6 +867,47 @@ impl Vehicle {
         None
     }
 
+    /// While disarmed, the failing arming check is announced every
+    /// [`PREARM_REPORT_PERIOD_S`] ("PreArm: ...", as ArduPilot's
+    /// AP_Arming::update), so a ground station shows why it cannot arm.
+    fn report_prearm(&mut self, t_s: f64) {
+        if self.armed {
+            self.last_prearm_report_s = None;
+            return;
+        }
+        if self
+            .last_prearm_report_s
+            .is_some_and(|last| t_s - last < PREARM_REPORT_PERIOD_S)
+        {
+            return;
+        }
+        if let Some(reason) = self.prearm_failure() {
+            self.last_prearm_report_s = Some(t_s);
+            self.say(t_s, Severity::Critical, format!("PreArm: {reason}"));
+        }
+    }
+
+    /// Fence breaches since start and the vehicle time of the latest (FENCE_STATUS).
+    pub fn fence_breaches(&self) -> (u16, Option<f64>) {
+        self.fence_breaches
+    }
+
+    /// The point the boat is heading for: the next target of the path, or
+    /// the station-keeping point (NAV_CONTROLLER_OUTPUT's waypoint).
+    pub fn nav_target_m(&self) -> Option<Vector2<f64>> {
+        let plan = self.plan.as_ref()?;
+        match &plan.kind {
+            PlanKind::Hold { point_m } => Some(*point_m),
+            PlanKind::Path { targets, .. } => {
+                targets.get(plan.next).or(targets.last()).map(|t| t.pos_m)
+            }
+            PlanKind::Pursuit { .. } => self
+                .guided_target_m
+                .or(self.telemetry.reference.map(|r| r.pos_m)),
+            PlanKind::Trajectory { .. } => self.telemetry.reference.map(|r| r.pos_m),
+        }
+    }
+
     /// Arms after the checks (skipped when `force`, ArduPilot's 21196).
     pub fn arm(&mut self, t_s: f64, force: bool) -> Result<(), VehicleError> {
         if self.armed {
@@ -793,6 +979,11 @@ impl Vehicle {
         self.stop_ident(t_s, "mode change");
         if mode == Mode::Guided && self.mode != Mode::Guided {
             self.guided_target_m = None;
+            self.guided_vel = None;
+            self.guided_speed_m_s = None;
+        }
+        if mode != self.mode {
+            self.manual = None;
         }
         if mode == Mode::Auto && self.mode != Mode::Auto && self.run.complete {
             // Re-entering AUTO after completion restarts the mission.
@@ -844,13 +1035,21 @@ impl Vehicle {
     }
 
     /// DO_CHANGE_SPEED: speed for AUTO, RTL and GUIDED paths, m/s, within
-    /// (0, WP_SPEED's upper bound]; negative = back to WP_SPEED.
+    /// (0, SPEED_MAX]; -1 = no change, -2 = back to WP_SPEED (the command's
+    /// definition); other negative values are refused.
     pub fn change_speed(&mut self, t_s: f64, speed_m_s: f64) -> Result<(), VehicleError> {
         if !speed_m_s.is_finite() {
             return Err(VehicleError::Denied(format!("speed {speed_m_s} invalid")));
         }
-        if speed_m_s < 0.0 {
+        if speed_m_s == -1.0 {
+            return Ok(());
+        }
+        if speed_m_s == -2.0 {
             self.speed_override_m_s = None;
+        } else if speed_m_s < 0.0 {
+            return Err(VehicleError::Denied(format!(
+                "speed {speed_m_s} invalid: -1 = no change, -2 = default"
+            )));
         } else if speed_m_s == 0.0 {
             return Err(VehicleError::Denied(
                 "speed 0 m/s: use HOLD or LOITER".into(),
@@ -887,6 +1086,29 @@ impl Vehicle {
         target: GeoPoint,
         switch_mode: bool,
     ) -> Result<(), VehicleError> {
+        self.guided_goto_at(t_s, target, switch_mode, None)
+    }
+
+    /// [`Vehicle::guided_goto`] at cruise speed `speed_m_s` (`None` = the
+    /// path speed). The same target again (within 1 cm, same speed) changes
+    /// nothing, so a client streaming its target at 10 Hz does not restart
+    /// the path; a new one is planned from the current reference point and
+    /// velocity (no stop).
+    pub fn guided_goto_at(
+        &mut self,
+        t_s: f64,
+        target: GeoPoint,
+        switch_mode: bool,
+        speed_m_s: Option<f64>,
+    ) -> Result<(), VehicleError> {
+        if let Some(v) = speed_m_s
+            && !(v.is_finite() && v > 0.0 && v <= self.params.mission.speed_max_m_s)
+        {
+            return Err(VehicleError::Denied(format!(
+                "target speed {v} m/s outside (0, SPEED_MAX {:.2}]",
+                self.params.mission.speed_max_m_s
+            )));
+        }
         if let Err(e) = target.validate() {
             return Err(VehicleError::Denied(format!("target: {e}")));
         }
@@ -911,9 +1133,93 @@ impl Vehicle {
             self.say(t_s, Severity::Error, e.to_string());
             return Err(e);
         }
+        let same = self.guided_vel.is_none()
+            && self.guided_speed_m_s == speed_m_s
+            && self
+                .guided_target_m
+                .is_some_and(|g| (g - ne).norm() < SAME_TARGET_M);
+        if same {
+            return Ok(());
+        }
         self.guided_target_m = Some(ne);
+        self.guided_vel = None;
+        self.guided_speed_m_s = speed_m_s;
         self.replan = true;
         Ok(())
+    }
+
+    /// GUIDED velocity target [north, east], m/s (SET_POSITION_TARGET with
+    /// only the velocity): driven until it is [`GUIDED_VEL_TIMEOUT_S`] old,
+    /// then the boat slows to rest, as ArduPilot Rover's guided timeout.
+    /// Only in GUIDED; the same velocity again just refreshes it.
+    pub fn guided_velocity(&mut self, t_s: f64, vel_m_s: Vector2<f64>) -> Result<(), VehicleError> {
+        if self.mode != Mode::Guided {
+            return Err(VehicleError::NotNow("not in GUIDED".into()));
+        }
+        let max = self.params.mission.speed_max_m_s;
+        if !(vel_m_s.x.is_finite() && vel_m_s.y.is_finite()) || vel_m_s.norm() > max {
+            return Err(VehicleError::Denied(format!(
+                "velocity target {:.2} m/s outside [0, SPEED_MAX {max:.2}]",
+                vel_m_s.norm()
+            )));
+        }
+        self.stop_ident(t_s, "new GUIDED target");
+        if let Some((v, _)) = self.guided_vel
+            && (v - vel_m_s).norm() < SAME_VELOCITY_M_S
+        {
+            self.guided_vel = Some((v, t_s));
+            return Ok(());
+        }
+        self.guided_vel = Some((vel_m_s, t_s));
+        self.guided_target_m = None;
+        self.replan = true;
+        Ok(())
+    }
+
+    /// Joystick input (MANUAL_CONTROL) in MANUAL: `throttle` forward
+    /// positive and `yaw` clockwise positive, each in [-1, 1], mixed into
+    /// [left, right] = throttle ± yaw (skid steering), clamped. Drives the
+    /// thrusters while armed and the input is fresh ([`MANUAL_TIMEOUT_S`]),
+    /// neutral otherwise. Refused outside MANUAL.
+    pub fn manual_control(
+        &mut self,
+        t_s: f64,
+        throttle: f64,
+        yaw: f64,
+    ) -> Result<(), VehicleError> {
+        if self.mode != Mode::Manual {
+            return Err(VehicleError::NotNow("manual control only in MANUAL".into()));
+        }
+        if !(throttle.is_finite() && yaw.is_finite()) {
+            return Err(VehicleError::Denied(
+                "manual control input not finite".into(),
+            ));
+        }
+        let (x, r) = (throttle.clamp(-1.0, 1.0), yaw.clamp(-1.0, 1.0));
+        self.manual = Some((t_s, [(x + r).clamp(-1.0, 1.0), (x - r).clamp(-1.0, 1.0)]));
+        Ok(())
+    }
+
+    /// Thrust [left, right], N, the joystick asks for now (`None`: no fresh
+    /// input, not MANUAL, disarmed or the board lost: motors neutral). A
+    /// command c gives F_max c |c| (the board's propeller model, Fossen eq. 9.7).
+    pub fn manual_thrust(&self, t_s: f64) -> Option<[f64; 2]> {
+        if !self.armed || self.mode != Mode::Manual || self.failsafes.board {
+            return None;
+        }
+        let (at, c) = self.manual?;
+        if t_s - at > MANUAL_TIMEOUT_S || t_s < at - 1.0 {
+            return None;
+        }
+        let m = &self.model;
+        let f = |c: f64| {
+            if c >= 0.0 {
+                m.thrust_fwd_max_n * c * c
+            } else {
+                -m.thrust_rev_max_n * c * c
+            }
+        };
+        Some([f(c[0]), f(c[1])])
     }
 
     // ----- identification manoeuvres ---------------------------------------
@@ -1094,8 +1400,23 @@ impl Vehicle {
         }
     }
 
-    /// MISSION_SET_CURRENT / DO_SET_MISSION_CURRENT.
+    /// MISSION_SET_CURRENT / DO_SET_MISSION_CURRENT without a reset: see
+    /// [`Vehicle::set_current_reset`].
     pub fn set_current(&mut self, t_s: f64, seq: u16) -> Result<(), VehicleError> {
+        self.set_current_reset(t_s, Some(seq), false)
+    }
+
+    /// DO_SET_MISSION_CURRENT as the command defines it: `seq` becomes the
+    /// current item (`None` keeps the current one); the mode does not change,
+    /// in AUTO the boat goes to it at once. DO_JUMP counters are kept unless
+    /// `reset`, which also turns a completed mission back into a paused one.
+    pub fn set_current_reset(
+        &mut self,
+        t_s: f64,
+        seq: Option<u16>,
+        reset: bool,
+    ) -> Result<(), VehicleError> {
+        let seq = seq.unwrap_or(self.run.current);
         if usize::from(seq) >= self.mission.len() {
             return Err(MissionError::InvalidSequence {
                 seq,
@@ -1104,11 +1425,18 @@ impl Vehicle {
             .into());
         }
         self.active_trajectory = None;
+        let jumps = if reset {
+            Default::default()
+        } else {
+            std::mem::take(&mut self.run.jumps)
+        };
         self.run = MissionRun {
             current: seq,
-            started: self.run.started,
+            started: self.run.started || reset,
             complete: false,
             loiter_until_s: None,
+            jumps,
+            deferred: None,
         };
         if self.mode == Mode::Auto {
             self.replan = true;
@@ -1141,6 +1469,83 @@ impl Vehicle {
     /// Number of accepted mission uploads (changes whenever the mission does).
     pub fn mission_version(&self) -> u32 {
         self.mission_version
+    }
+
+    /// The opaque id of one list (MISSION_ACK / MISSION_COUNT opaque_id,
+    /// MISSION_CURRENT mission_id, fence_id, rally_points_id): a hash of its
+    /// items, so it changes whenever the list does and stays the same across
+    /// restarts; 0 = no list of this type, as the protocol defines.
+    pub fn plan_id(&self, mission_type: MissionType) -> u32 {
+        let items = self.mission(mission_type);
+        if items.is_empty() {
+            return 0;
+        }
+        // FNV-1a over the stored fields.
+        let mut h: u32 = 0x811c_9dc5;
+        let mut eat = |bytes: &[u8]| {
+            for b in bytes {
+                h ^= u32::from(*b);
+                h = h.wrapping_mul(0x0100_0193);
+            }
+        };
+        for it in items {
+            eat(&it.command.to_le_bytes());
+            eat(&[it.frame, u8::from(it.autocontinue)]);
+            for p in it.params {
+                eat(&p.to_bits().to_le_bytes());
+            }
+            eat(&it.x.to_le_bytes());
+            eat(&it.y.to_le_bytes());
+            eat(&it.z.to_bits().to_le_bytes());
+        }
+        h.max(1)
+    }
+
+    /// Mission, fence, rally and home, for storing across restarts.
+    pub fn stored_plans(&self) -> StoredPlans {
+        StoredPlans {
+            // Only a home set apart from the origin (DO_SET_HOME) is kept.
+            home: (self.home != self.origin).then_some(self.home),
+            mission: self.mission.clone(),
+            fence: self.fence_items.clone(),
+            rally: self.rally_items.clone(),
+        }
+    }
+
+    /// Restores what [`Vehicle::stored_plans`] gave, through the same checks
+    /// as an upload; a list that fails them is skipped and named in the error.
+    pub fn restore_plans(&mut self, t_s: f64, p: StoredPlans) -> Result<(), String> {
+        let mut errors = Vec::new();
+        if let Some(h) = p.home {
+            match h.validate() {
+                Ok(())
+                    if deps::to_ne(&self.origin, &h).is_some_and(|ne| ne.norm() <= MAX_RANGE_M) =>
+                {
+                    self.home = h
+                }
+                Ok(()) => errors.push(format!(
+                    "home {:.7}, {:.7} farther than {MAX_RANGE_M} m from the origin",
+                    h.lat_deg, h.lon_deg
+                )),
+                Err(e) => errors.push(format!("home: {e}")),
+            }
+        }
+        for (t, items) in [
+            (MissionType::Mission, p.mission),
+            (MissionType::Fence, p.fence),
+            (MissionType::Rally, p.rally),
+        ] {
+            if !items.is_empty()
+                && let Err(e) = self.replace_mission(t_s, t, items)
+            {
+                errors.push(format!("{t:?}: {e}"));
+            }
+        }
+        if errors.is_empty() {
+            Ok(())
+        } else {
+            Err(errors.join("; "))
+        }
     }
 
     // ----- REST trajectories -------------------------------------------------
@@ -1283,10 +1688,25 @@ impl Vehicle {
             self.telemetry.course_rad = v.y.atan2(v.x);
         }
         self.update_failsafes(t_s);
+        self.report_prearm(t_s);
+        if let Some((_, at)) = self.guided_vel
+            && (self.mode != Mode::Guided || t_s - at > GUIDED_VEL_TIMEOUT_S)
+        {
+            self.guided_vel = None;
+            if self.mode == Mode::Guided {
+                self.say(
+                    t_s,
+                    Severity::Warning,
+                    "GUIDED velocity target timed out: stopping",
+                );
+                self.replan = true;
+            }
+        }
         self.step_ident(t_s);
         if self.replan || self.plan.as_ref().is_some_and(|p| p.reference.is_none()) {
             self.build_plan(t_s);
         }
+        self.step_pursuit(t_s);
         self.advance_mission(t_s);
         self.telemetry.reference = self.reference_at(t_s);
     }
@@ -1403,6 +1823,7 @@ impl Vehicle {
         if fence != self.failsafes.fence {
             self.failsafes.fence = fence;
             if fence {
+                self.fence_breaches = (self.fence_breaches.0.saturating_add(1), Some(t_s));
                 if self.armed {
                     let action = match self.params.fence.action {
                         FenceAction::Report => None,
@@ -1494,6 +1915,36 @@ impl Vehicle {
         }
     }
 
+    /// One tick of a GUIDED pursuit: towards the velocity target, else the
+    /// position target, else to rest; at rest on its point it becomes
+    /// station keeping there.
+    fn step_pursuit(&mut self, t_s: f64) {
+        if self.mode != Mode::Guided {
+            return;
+        }
+        let Some(PlanKind::Pursuit { mut state }) = self.plan.as_ref().map(|p| p.kind.clone())
+        else {
+            return;
+        };
+        let goal = match (self.guided_vel, self.guided_target_m) {
+            (Some((v, _)), _) => PursuitGoal::Velocity(v),
+            (None, Some(p)) => PursuitGoal::Point(p),
+            (None, None) => PursuitGoal::Velocity(Vector2::zeros()),
+        };
+        let cruise = self.guided_speed_m_s.unwrap_or(self.path_speed_m_s());
+        state.step(t_s, goal, cruise, self.params.mission.wp_accel_m_s2);
+        if self.guided_vel.is_none() && state.vel_m_s == Vector2::zeros() {
+            self.set_plan(
+                t_s,
+                PlanKind::Hold {
+                    point_m: state.pos_m,
+                },
+            );
+        } else {
+            self.set_plan(t_s, PlanKind::Pursuit { state });
+        }
+    }
+
     fn current_pos(&self) -> Option<Vector2<f64>> {
         self.telemetry.observation.estimate.map(|s| s.position())
     }
@@ -1531,6 +1982,14 @@ impl Vehicle {
                     (r, reach)
                 })
             }
+            PlanKind::Pursuit { state } => Some((
+                Box::new(deps::VelocityRef {
+                    p0_m: state.pos_m,
+                    v_m_s: state.vel_m_s,
+                    decel_m_s2: None,
+                }) as Box<dyn Reference>,
+                Vec::new(),
+            )),
         };
         let (kind, (reference, reach_s)) = match built {
             Some(b) => (kind, b),
@@ -1541,6 +2000,7 @@ impl Vehicle {
                         (targets.last().map_or(*start_m, |t| t.pos_m), targets.len())
                     }
                     PlanKind::Hold { point_m } => (*point_m, 0),
+                    PlanKind::Pursuit { state } => (state.pos_m, 0),
                     PlanKind::Trajectory { .. } => (self.current_pos().unwrap_or_default(), 0),
                 };
                 (
@@ -1549,9 +2009,14 @@ impl Vehicle {
                 )
             }
         };
+        // A pursuit's reference starts at its state's time.
+        let t0_s = match &kind {
+            PlanKind::Pursuit { state } => state.t_s,
+            _ => t_s,
+        };
         self.plan = Some(Plan {
             kind,
-            t0_s: t_s,
+            t0_s,
             reach_s,
             next: 0,
             reference: Some(reference),
@@ -1589,16 +2054,51 @@ impl Vehicle {
         };
         match self.mode {
             Mode::Loiter => self.set_plan(t_s, PlanKind::Hold { point_m: start }),
-            Mode::Guided => match self.guided_target_m {
-                Some(tg) => self.set_plan(
-                    t_s,
-                    PlanKind::Path {
-                        start_m: start,
-                        targets: vec![to(tg)],
-                    },
-                ),
-                None => self.set_plan(t_s, PlanKind::Hold { point_m: start }),
-            },
+            Mode::Guided => {
+                // Moving already, or a velocity target: pursuit from the
+                // reference's point and velocity (continuous); from rest to a
+                // point: the smooth path.
+                let v0 = self
+                    .reference_at(t_s)
+                    .map_or(Vector2::zeros(), |r| r.vel_m_s);
+                // A new target while a GUIDED path or pursuit runs is a retarget.
+                let retarget = self.plan.as_ref().is_some_and(|p| {
+                    matches!(p.kind, PlanKind::Path { .. } | PlanKind::Pursuit { .. })
+                });
+                let pursue = retarget || v0.norm() > 1e-3 || self.guided_vel.is_some();
+                let pursuing = matches!(
+                    self.plan.as_ref().map(|p| &p.kind),
+                    Some(PlanKind::Pursuit { .. })
+                );
+                match self.guided_target_m {
+                    // The pursuit steps on from its own state towards the new target.
+                    _ if pursuing => {}
+                    _ if pursue => self.set_plan(
+                        t_s,
+                        PlanKind::Pursuit {
+                            state: PursuitState {
+                                t_s,
+                                pos_m: start,
+                                vel_m_s: v0,
+                            },
+                        },
+                    ),
+                    Some(tg) => {
+                        let mut target = to(tg);
+                        if let Some(v) = self.guided_speed_m_s {
+                            target.speed_m_s = v;
+                        }
+                        self.set_plan(
+                            t_s,
+                            PlanKind::Path {
+                                start_m: start,
+                                targets: vec![target],
+                            },
+                        )
+                    }
+                    None => self.set_plan(t_s, PlanKind::Hold { point_m: start }),
+                }
+            }
             Mode::Rtl => {
                 let home = self.home_ne_m();
                 self.set_plan(
@@ -1624,10 +2124,12 @@ impl Vehicle {
         )
     }
 
-    /// AUTO: execute the DO items at the current index, then follow the run
-    /// of NAV items from there up to and including the first loiter/RTL item
-    /// (or the end). DO_CHANGE_SPEED items inside the run set the speed of
-    /// the legs after them, so the path does not stop for them.
+    /// AUTO: execute the DO items at the current index (following DO_JUMPs),
+    /// then follow the run of NAV items from there up to and including the
+    /// first item the boat stops at: a loiter, RTL, a waypoint with a hold
+    /// time (param1), the item before a NAV_DELAY, or the end. DO_CHANGE_SPEED
+    /// items inside the run set the speed of the legs after them, so the path
+    /// does not stop for them.
     fn build_auto_plan(&mut self, t_s: f64, start: Vector2<f64>) {
         if let Some(spec) = self.active_trajectory.clone() {
             self.set_plan(t_s, PlanKind::Trajectory { spec });
@@ -1638,40 +2140,58 @@ impl Vehicle {
             self.set_plan(t_s, PlanKind::Hold { point_m: start });
             return;
         }
-        while let Some(item) = self.mission.get(usize::from(self.run.current)).copied() {
-            if item.is_nav() {
-                break;
-            }
-            self.execute_do_item(t_s, &item);
-            self.run.current += 1;
+        let Some(first) = self.run_do_items(t_s, self.run.current) else {
+            self.finish_mission(t_s);
+            self.set_plan(t_s, PlanKind::Hold { point_m: start });
+            return;
+        };
+        self.run.current = first;
+        let item = self.mission[usize::from(first)];
+        if item.command == cmd::NAV_DELAY {
+            // Station keeping where the boat is for the delay.
+            self.run.loiter_until_s = Some(t_s + f64::from(item.params[0]));
+            self.set_plan(t_s, PlanKind::Hold { point_m: start });
+            return;
         }
         let mut targets = Vec::new();
         let mut speed = self.path_speed_m_s();
         let max = self.params.mission.speed_max_m_s;
-        let mut seq = self.run.current;
-        while let Some(item) = self.mission.get(usize::from(seq)).copied() {
-            if item.command == cmd::DO_CHANGE_SPEED {
-                let v = f64::from(item.params[1]);
-                if v > 0.0 {
-                    speed = v.min(max);
-                }
-            } else if item.is_nav() {
-                let p = self.item_position(&item).unwrap_or(start);
-                targets.push(PathTarget {
-                    pos_m: p,
-                    seq: Some(seq),
-                    speed_m_s: speed,
-                });
-                if item.command != cmd::NAV_WAYPOINT {
-                    break;
+        let default = self.params.mission.wp_speed_m_s;
+        // Looking ahead uses a copy of the jump counters: the real ones count
+        // as each item is reached (advance_mission), in the same order.
+        let mut jumps = self.run.jumps.clone();
+        let mut seq = first;
+        // Bounded: an endless DO_JUMP loop of waypoints is planned in pieces.
+        while targets.len() < 64 {
+            let item = self.mission[usize::from(seq)];
+            if item.command == cmd::NAV_DELAY {
+                break;
+            }
+            let p = self.item_position(&item).unwrap_or(start);
+            targets.push(PathTarget {
+                pos_m: p,
+                seq: Some(seq),
+                speed_m_s: speed,
+            });
+            if item.command != cmd::NAV_WAYPOINT || hold_time_s(&item) > 0.0 {
+                break;
+            }
+            let (dos, next) = mission::walk(&self.mission, seq + 1, &mut jumps);
+            for d in dos {
+                let it = self.mission[usize::from(d)];
+                match it.command {
+                    // The DO items after a condition run later (and replan).
+                    cmd::CONDITION_DELAY => break,
+                    cmd::DO_CHANGE_SPEED => {
+                        speed = speed_item(&it, speed, default).min(max);
+                    }
+                    _ => {}
                 }
             }
-            seq += 1;
-        }
-        if targets.is_empty() {
-            self.finish_mission(t_s);
-            self.set_plan(t_s, PlanKind::Hold { point_m: start });
-            return;
+            match next {
+                Some(n) => seq = n,
+                None => break,
+            }
         }
         self.set_plan(
             t_s,
@@ -1682,13 +2202,45 @@ impl Vehicle {
         );
     }
 
-    fn execute_do_item(&mut self, t_s: f64, item: &MissionItem) {
+    /// Executes the DO items from `from` up to the next NAV item (a
+    /// CONDITION_DELAY holds back the ones after it), following DO_JUMPs;
+    /// returns that NAV item's index (`None`: the mission is at its end).
+    fn run_do_items(&mut self, t_s: f64, from: u16) -> Option<u16> {
+        let mut jumps = std::mem::take(&mut self.run.jumps);
+        let (dos, next) = mission::walk(&self.mission, from, &mut jumps);
+        self.run.jumps = jumps;
+        self.execute_do_list(t_s, &dos);
+        next
+    }
+
+    /// Runs DO items in order until a CONDITION_DELAY, which defers the rest.
+    /// Returns true when one changed the path speed.
+    fn execute_do_list(&mut self, t_s: f64, dos: &[u16]) -> bool {
+        let mut speed_changed = false;
+        for (k, d) in dos.iter().enumerate() {
+            let it = self.mission[usize::from(*d)];
+            if it.command == cmd::CONDITION_DELAY {
+                let until = t_s + f64::from(it.params[0]);
+                self.run.deferred = Some((until, dos[k + 1..].to_vec()));
+                return speed_changed;
+            }
+            speed_changed |= self.execute_do_item(t_s, &it);
+        }
+        speed_changed
+    }
+
+    /// Executes one DO item; true when it changed the path speed.
+    fn execute_do_item(&mut self, t_s: f64, item: &MissionItem) -> bool {
         match item.command {
             cmd::DO_CHANGE_SPEED => {
+                let before = self.path_speed_m_s();
                 let v = f64::from(item.params[1]);
                 if v > 0.0 {
                     self.speed_override_m_s = Some(v.min(self.params.mission.speed_max_m_s));
+                } else if v == -2.0 {
+                    self.speed_override_m_s = None;
                 }
+                self.path_speed_m_s() != before
             }
             cmd::DO_SET_HOME => {
                 let h = if item.params[0] >= 0.5 {
@@ -1697,8 +2249,9 @@ impl Vehicle {
                     Some(GeoPoint::new(item.lat_deg(), item.lon_deg(), 0.0))
                 };
                 let _ = self.set_home(t_s, h);
+                false
             }
-            _ => {}
+            _ => false,
         }
     }
 
@@ -1706,7 +2259,25 @@ impl Vehicle {
         if !self.run.complete {
             self.run.complete = true;
             self.run.current = (self.mission.len() as u16).saturating_sub(1);
+            self.run.deferred = None;
             self.say(t_s, Severity::Info, "Mission complete");
+        }
+    }
+
+    /// The NAV item `seq` is done: runs the DO items after it and makes the
+    /// next NAV item current. Returns false when the mission ended.
+    fn nav_done(&mut self, t_s: f64, seq: u16) -> bool {
+        // Held-back items of the finished NAV item are dropped, as ArduPilot.
+        self.run.deferred = None;
+        match self.run_do_items(t_s, seq + 1) {
+            Some(next) => {
+                self.run.current = next;
+                true
+            }
+            None => {
+                self.finish_mission(t_s);
+                false
+            }
         }
     }
 
@@ -1723,13 +2294,30 @@ impl Vehicle {
             return;
         }
         if self.mode == Mode::Auto
+            && let Some((until, dos)) = self.run.deferred.clone()
+            && t_s >= until
+        {
+            self.run.deferred = None;
+            if self.execute_do_list(t_s, &dos) && self.run.loiter_until_s.is_none() {
+                self.replan = true;
+                self.build_plan(t_s);
+            }
+        }
+        if self.mode == Mode::Auto
             && let Some(until) = self.run.loiter_until_s
         {
             if t_s >= until {
                 self.run.loiter_until_s = None;
-                self.run.current += 1;
-                self.replan = true;
-                self.build_plan(t_s);
+                let hold_at = self.plan.as_ref().and_then(|p| match &p.kind {
+                    PlanKind::Hold { point_m } => Some(*point_m),
+                    _ => None,
+                });
+                if self.nav_done(t_s, self.run.current) {
+                    self.replan = true;
+                    self.build_plan(t_s);
+                } else if let Some(p) = hold_at {
+                    self.set_plan(t_s, PlanKind::Hold { point_m: p });
+                }
             }
             return;
         }
@@ -1765,55 +2353,46 @@ impl Vehicle {
                 return;
             }
             self.events.push(t_s, EventKind::MissionItemReached { seq });
-            // DO items between this waypoint and the next take effect now.
-            let mut next = seq + 1;
             let item = self.mission[usize::from(seq)];
-            match item.command {
-                cmd::NAV_LOITER_TIME | cmd::NAV_LOITER_TURNS | cmd::NAV_LOITER_UNLIM => {
-                    let dur = match item.command {
-                        cmd::NAV_LOITER_TIME => f64::from(item.params[0]),
-                        cmd::NAV_LOITER_TURNS => {
-                            // Station keeping for the time the turns would
-                            // take at path speed (no orbit reference yet).
-                            let r = f64::from(item.params[2].abs()).max(wp_radius);
-                            f64::from(item.params[0]) * std::f64::consts::TAU * r
-                                / self.path_speed_m_s()
-                        }
-                        _ => f64::INFINITY,
-                    };
-                    self.run.current = seq;
-                    self.run.loiter_until_s = Some(t_s + dur);
-                    self.set_plan(
-                        t_s,
-                        PlanKind::Hold {
-                            point_m: target.pos_m,
-                        },
-                    );
-                    return;
+            let hold = match item.command {
+                cmd::NAV_LOITER_TIME => Some(f64::from(item.params[0])),
+                cmd::NAV_LOITER_TURNS => {
+                    // Station keeping for the time the turns would
+                    // take at path speed (no orbit reference yet).
+                    let r = f64::from(item.params[2].abs()).max(wp_radius);
+                    Some(
+                        f64::from(item.params[0]) * std::f64::consts::TAU * r
+                            / self.path_speed_m_s(),
+                    )
                 }
-                cmd::NAV_RETURN_TO_LAUNCH => {
-                    self.run.current = seq;
-                    self.finish_mission(t_s);
-                    self.set_plan(
-                        t_s,
-                        PlanKind::Hold {
-                            point_m: target.pos_m,
-                        },
-                    );
-                    return;
-                }
-                _ => {}
+                cmd::NAV_LOITER_UNLIM => Some(f64::INFINITY),
+                cmd::NAV_WAYPOINT if hold_time_s(&item) > 0.0 => Some(hold_time_s(&item)),
+                _ => None,
+            };
+            if let Some(dur) = hold {
+                self.run.current = seq;
+                self.run.loiter_until_s = Some(t_s + dur);
+                self.set_plan(
+                    t_s,
+                    PlanKind::Hold {
+                        point_m: target.pos_m,
+                    },
+                );
+                return;
             }
-            while let Some(it) = self.mission.get(usize::from(next)).copied() {
-                if it.is_nav() {
-                    break;
-                }
-                self.execute_do_item(t_s, &it);
-                next += 1;
-            }
-            self.run.current = next;
-            if usize::from(next) >= self.mission.len() {
+            if item.command == cmd::NAV_RETURN_TO_LAUNCH {
+                self.run.current = seq;
                 self.finish_mission(t_s);
+                self.set_plan(
+                    t_s,
+                    PlanKind::Hold {
+                        point_m: target.pos_m,
+                    },
+                );
+                return;
+            }
+            // DO items between this waypoint and the next take effect now.
+            if !self.nav_done(t_s, seq) {
                 self.set_plan(
                     t_s,
                     PlanKind::Hold {
@@ -1828,6 +2407,25 @@ impl Vehicle {
                 return;
             }
         }
+    }
+}
+
+/// A NAV_WAYPOINT's hold time, s (param1; NaN = none).
+fn hold_time_s(item: &MissionItem) -> f64 {
+    let h = f64::from(item.params[0]);
+    if h.is_finite() { h.max(0.0) } else { 0.0 }
+}
+
+/// The speed after a DO_CHANGE_SPEED item: param2 > 0 is the new speed,
+/// -2 the default, anything else (-1, 0) no change.
+fn speed_item(item: &MissionItem, current: f64, default: f64) -> f64 {
+    let v = f64::from(item.params[1]);
+    if v > 0.0 {
+        v
+    } else if v == -2.0 {
+        default
+    } else {
+        current
     }
 }
 

@@ -818,3 +818,396 @@ fn kill_switch_open_refuses_arming_and_is_announced() {
     assert!(t.iter().any(|t| t.starts_with("Kill switch off")), "{t:?}");
     assert!(t.iter().any(|t| t.starts_with("Kill switch on")), "{t:?}");
 }
+
+fn do_item(command: u16, p1: f32, p2: f32) -> MissionItem {
+    MissionItem {
+        command,
+        frame: 2,
+        params: [p1, p2, 0.0, 0.0],
+        autocontinue: true,
+        ..Default::default()
+    }
+}
+
+fn start_auto(v: &mut Vehicle, items: Vec<MissionItem>) {
+    v.replace_mission(0.0, MissionType::Mission, items).unwrap();
+    v.arm(0.0, false).unwrap();
+    v.set_mode(0.0, Mode::Auto).unwrap();
+}
+
+/// Time of the first MISSION_ITEM_REACHED of `seq`.
+fn reached_at(v: &Vehicle, seq: u16) -> Option<f64> {
+    v.events_since(0)
+        .0
+        .into_iter()
+        .find(|e| matches!(e.kind, EventKind::MissionItemReached { seq: s } if s == seq))
+        .map(|e| e.t_s)
+}
+
+#[test]
+fn waypoint_hold_time_stops_the_boat_there_for_param1_seconds() {
+    let run = |until: f64| {
+        let mut v = vehicle();
+        let mut wp = wp_ne(10.0, 0.0);
+        wp.params[0] = 15.0;
+        start_auto(&mut v, vec![wp, wp_ne(10.0, 10.0)]);
+        fly(&mut v, 0.0, until, 0.1);
+        v
+    };
+    let v = run(120.0);
+    let t0 = reached_at(&v, 0).expect("first waypoint reached");
+    let t1 = reached_at(&v, 1).expect("second waypoint reached");
+    assert!(
+        t1 - t0 >= 15.0,
+        "reached seq 0 at {t0:.1} s, seq 1 at {t1:.1} s: less than the 15 s hold"
+    );
+    // Midway through the hold: on the waypoint, at rest, item 0 current.
+    let v = run(t0 + 7.5);
+    let r = v.reference_at(t0 + 7.5).unwrap();
+    // Within the 1e-7 degree rounding of the item's position.
+    assert!(
+        (r.pos_m - Vector2::new(10.0, 0.0)).norm() < 0.02,
+        "{:?}",
+        r.pos_m
+    );
+    assert!(r.vel_m_s.norm() < 1e-9);
+    assert_eq!(v.mission_progress().current_seq, 0);
+}
+
+#[test]
+fn do_jump_repeats_its_target_the_given_number_of_times() {
+    let mut v = vehicle();
+    // Wire seqs: 1 = A, 2 = B, 3 = jump to 1 twice, 4 = C.
+    start_auto(
+        &mut v,
+        vec![
+            wp_ne(5.0, 0.0),
+            wp_ne(5.0, 5.0),
+            do_item(mission::cmd::DO_JUMP, 1.0, 2.0),
+            wp_ne(0.0, 5.0),
+        ],
+    );
+    fly(&mut v, 0.0, 300.0, 0.1);
+    assert_eq!(reached(&v), vec![0, 1, 0, 1, 0, 1, 3]);
+    assert_eq!(v.mission_progress().state, MissionState::Complete);
+}
+
+#[test]
+fn do_jump_target_must_exist() {
+    let mut v = vehicle();
+    let r = v.replace_mission(
+        0.0,
+        MissionType::Mission,
+        vec![wp_ne(5.0, 0.0), do_item(mission::cmd::DO_JUMP, 7.0, 1.0)],
+    );
+    assert!(matches!(
+        r,
+        Err(MissionError::InvalidParam {
+            seq: 1,
+            param: 1,
+            ..
+        })
+    ));
+}
+
+#[test]
+fn nav_delay_holds_position_for_its_delay() {
+    let mut v = vehicle();
+    start_auto(
+        &mut v,
+        vec![
+            wp_ne(5.0, 0.0),
+            do_item(mission::cmd::NAV_DELAY, 20.0, 0.0),
+            wp_ne(10.0, 0.0),
+        ],
+    );
+    fly(&mut v, 0.0, 150.0, 0.1);
+    let t0 = reached_at(&v, 0).unwrap();
+    let t2 = reached_at(&v, 2).unwrap();
+    // 5 m at WP_SPEED takes at least 5 m / WP_SPEED; the delay adds 20 s.
+    let wp_speed = f64::from(v.param_get("WP_SPEED").unwrap());
+    assert!(
+        t2 - t0 >= 20.0 + 5.0 / wp_speed,
+        "seq 0 at {t0:.1} s, seq 2 at {t2:.1} s"
+    );
+    assert_eq!(v.mission_progress().state, MissionState::Complete);
+}
+
+#[test]
+fn nav_delay_time_of_day_refused() {
+    let v = vehicle();
+    let r = v.check_mission_item(
+        0,
+        &do_item(mission::cmd::NAV_DELAY, -1.0, 0.0),
+        MissionType::Mission,
+    );
+    assert!(matches!(
+        r,
+        Err(MissionError::InvalidParam { param: 1, .. })
+    ));
+}
+
+#[test]
+fn condition_delay_defers_the_following_speed_change() {
+    // Runs the mission to `at` and gives the path speed then, and when seq 0 was reached.
+    let run = |at: f64| {
+        let mut v = vehicle();
+        start_auto(
+            &mut v,
+            vec![
+                wp_ne(5.0, 0.0),
+                do_item(mission::cmd::CONDITION_DELAY, 10.0, 0.0),
+                do_item(mission::cmd::DO_CHANGE_SPEED, 1.0, 2.0),
+                wp_ne(80.0, 0.0),
+            ],
+        );
+        fly(&mut v, 0.0, at, 0.1);
+        (v.path_speed_m_s(), reached_at(&v, 0))
+    };
+    let wp_speed = f64::from(vehicle().param_get("WP_SPEED").unwrap());
+    assert!(wp_speed < 2.0);
+    let t0 = run(60.0).1.expect("seq 0 reached");
+    assert_eq!(run(t0 + 9.0).0, wp_speed, "before the delay: WP_SPEED");
+    assert_eq!(run(t0 + 10.5).0, 2.0, "after the delay: the new speed");
+}
+
+#[test]
+fn change_speed_minus_one_keeps_and_minus_two_restores_the_default() {
+    let mut v = vehicle();
+    let wp_speed = f64::from(v.param_get("WP_SPEED").unwrap());
+    v.change_speed(0.0, 1.5).unwrap();
+    assert_eq!(v.path_speed_m_s(), 1.5);
+    v.change_speed(0.0, -1.0).unwrap();
+    assert_eq!(v.path_speed_m_s(), 1.5, "-1: no change");
+    v.change_speed(0.0, -2.0).unwrap();
+    assert_eq!(v.path_speed_m_s(), wp_speed, "-2: the default");
+    assert!(matches!(
+        v.change_speed(0.0, -3.0),
+        Err(VehicleError::Denied(_))
+    ));
+    // The same in a mission item.
+    let mut v = vehicle();
+    v.change_speed(0.0, 1.5).unwrap();
+    start_auto(
+        &mut v,
+        vec![
+            do_item(mission::cmd::DO_CHANGE_SPEED, 1.0, -1.0),
+            wp_ne(5.0, 0.0),
+            do_item(mission::cmd::DO_CHANGE_SPEED, 1.0, -2.0),
+            wp_ne(10.0, 0.0),
+        ],
+    );
+    fly(&mut v, 0.0, 1.0, 0.1);
+    assert_eq!(v.path_speed_m_s(), 1.5);
+    fly(&mut v, 1.0, 100.0, 0.1);
+    assert_eq!(v.path_speed_m_s(), wp_speed);
+}
+
+#[test]
+fn set_current_reset_restarts_jump_counters_and_a_completed_mission() {
+    let mut v = vehicle();
+    start_auto(
+        &mut v,
+        vec![
+            wp_ne(5.0, 0.0),
+            do_item(mission::cmd::DO_JUMP, 1.0, 1.0),
+            wp_ne(5.0, 5.0),
+        ],
+    );
+    let t = fly(&mut v, 0.0, 200.0, 0.1);
+    assert_eq!(reached(&v), vec![0, 0, 2]);
+    assert_eq!(v.mission_progress().state, MissionState::Complete);
+    // Without reset the jump is used up: item 0, then straight to item 2.
+    v.set_current_reset(t, Some(0), false).unwrap();
+    let t = fly(&mut v, t, t + 200.0, 0.1);
+    assert_eq!(reached(&v), vec![0, 0, 2, 0, 2]);
+    // With reset the jump runs again.
+    v.set_current_reset(t, Some(0), true).unwrap();
+    fly(&mut v, t, t + 300.0, 0.1);
+    assert_eq!(reached(&v), vec![0, 0, 2, 0, 2, 0, 0, 2]);
+}
+
+#[test]
+fn plan_ids_differ_per_type_change_with_content_and_zero_when_empty() {
+    let mut v = vehicle();
+    assert_eq!(v.plan_id(MissionType::Mission), 0);
+    v.replace_mission(0.0, MissionType::Mission, vec![wp_ne(5.0, 0.0)])
+        .unwrap();
+    let a = v.plan_id(MissionType::Mission);
+    assert_ne!(a, 0);
+    assert_eq!(v.plan_id(MissionType::Fence), 0);
+    v.replace_mission(0.0, MissionType::Mission, vec![wp_ne(6.0, 0.0)])
+        .unwrap();
+    assert_ne!(v.plan_id(MissionType::Mission), a);
+    v.replace_mission(0.0, MissionType::Mission, vec![wp_ne(5.0, 0.0)])
+        .unwrap();
+    assert_eq!(v.plan_id(MissionType::Mission), a, "same content, same id");
+}
+
+#[test]
+fn stored_plans_restore_mission_fence_and_home() {
+    let mut v = vehicle();
+    v.replace_mission(0.0, MissionType::Mission, vec![wp_ne(5.0, 0.0)])
+        .unwrap();
+    square_fence(&mut v, 50.0);
+    v.set_home(0.0, Some(geo(3.0, 4.0))).unwrap();
+    let stored = v.stored_plans();
+    let json = serde_json::to_string(&stored).unwrap();
+    let mut w = vehicle();
+    w.restore_plans(0.0, serde_json::from_str(&json).unwrap())
+        .unwrap();
+    assert_eq!(
+        w.mission(MissionType::Mission),
+        v.mission(MissionType::Mission)
+    );
+    assert_eq!(w.mission(MissionType::Fence), v.mission(MissionType::Fence));
+    assert_eq!(w.home(), v.home());
+    assert_eq!(w.fence(), v.fence());
+    assert_eq!(
+        w.plan_id(MissionType::Mission),
+        v.plan_id(MissionType::Mission)
+    );
+}
+
+#[test]
+fn same_guided_target_streamed_at_10_hz_keeps_the_plan() {
+    let mut v = vehicle();
+    v.arm(0.0, false).unwrap();
+    let target = geo(0.0, 30.0);
+    v.guided_goto(0.0, target, true).unwrap();
+    let mut t = 0.0;
+    let mut pos = Vector2::zeros();
+    v.observe(t, &healthy_at(0.0, 0.0));
+    let t0 = v.plan().unwrap().t0_s;
+    while t < 10.0 {
+        t += 0.1;
+        v.guided_goto(t, target, false).unwrap();
+        if let Some(r) = v.reference_at(t) {
+            pos = r.pos_m;
+        }
+        v.observe(t, &healthy_at(pos.x, pos.y));
+    }
+    assert_eq!(v.plan().unwrap().t0_s, t0, "not replanned");
+    let speed = v.reference_at(t).unwrap().vel_m_s.norm();
+    assert!(
+        speed > 0.5,
+        "still cruising at {speed} m/s, not restarted from rest"
+    );
+}
+
+#[test]
+fn moving_guided_target_keeps_the_reference_velocity_continuous() {
+    let mut v = vehicle();
+    v.arm(0.0, false).unwrap();
+    v.guided_goto(0.0, geo(0.0, 30.0), true).unwrap();
+    let mut t = 0.0;
+    let mut pos = Vector2::zeros();
+    v.observe(t, &healthy_at(0.0, 0.0));
+    let accel = f64::from(v.param_get("WP_ACCEL").unwrap());
+    let mut last_vel: Option<Vector2<f64>> = None;
+    let mut worst = 0.0_f64;
+    let mut peak = 0.0_f64;
+    let dt = 0.1;
+    while t < 40.0 {
+        t += dt;
+        // The target creeps north at 0.3 m/s: a new target every tick.
+        v.guided_goto(t, geo(0.3 * t, 30.0), false).unwrap();
+        v.observe(t, &healthy_at(pos.x, pos.y));
+        let r = v.reference_at(t).unwrap();
+        pos = r.pos_m;
+        if let Some(lv) = last_vel {
+            worst = worst.max((r.vel_m_s - lv).norm() / dt);
+        }
+        peak = peak.max(r.vel_m_s.norm());
+        last_vel = Some(r.vel_m_s);
+    }
+    // Velocity changes no faster than the blend and path accelerations allow
+    // (a restart from rest would jump by the cruise speed in one tick).
+    assert!(
+        worst <= 2.5 * accel,
+        "largest velocity change {worst:.2} m/s² over WP_ACCEL {accel:.2}"
+    );
+    // Not crawling: a replan every tick still reaches the cruise speed.
+    let wp_speed = f64::from(v.param_get("WP_SPEED").unwrap());
+    assert!(
+        peak > 0.9 * wp_speed,
+        "peak {peak:.2} m/s, WP_SPEED {wp_speed:.2}"
+    );
+    // And it got there: near the target at the end.
+    let end = geo(0.3 * t, 30.0);
+    let end_ne = deps::to_ne(&ORIGIN, &end).unwrap();
+    assert!((pos - end_ne).norm() < 3.0, "{pos:?} vs {end_ne:?}");
+}
+
+#[test]
+fn guided_velocity_target_is_driven_then_times_out_to_rest() {
+    let mut v = vehicle();
+    v.arm(0.0, false).unwrap();
+    v.set_mode(0.0, Mode::Guided).unwrap();
+    let want = Vector2::new(0.0, 0.8);
+    // Refreshed at 10 Hz for 30 s: reached (faded in from rest) and held.
+    let mut t = 0.0;
+    let mut pos = Vector2::zeros();
+    while t < 30.0 {
+        v.guided_velocity(t, want).unwrap();
+        t += 0.1;
+        v.observe(t, &healthy_at(pos.x, pos.y));
+        pos = v.reference_at(t).unwrap().pos_m;
+    }
+    let r = v.reference_at(t).unwrap();
+    assert!((r.vel_m_s - want).norm() < 1e-6, "{:?}", r.vel_m_s);
+    // No refresh: after GUIDED_VEL_TIMEOUT_S the boat slows to rest.
+    let t = fly(&mut v, t, t + 20.0, 0.1);
+    let r = v.reference_at(t).unwrap();
+    assert!(r.vel_m_s.norm() < 1e-6, "at rest, {:?}", r.vel_m_s);
+    assert!(texts(&v).iter().any(|s| s.contains("timed out")));
+}
+
+#[test]
+fn manual_control_drives_the_thrusters_in_manual_only_and_times_out() {
+    let mut v = vehicle();
+    v.arm(0.0, false).unwrap();
+    assert_eq!(v.mode(), Mode::Manual);
+    // Full throttle, no yaw: both thrusters at full forward thrust.
+    v.manual_control(0.0, 1.0, 0.0).unwrap();
+    let fwd = v.model().thrust_fwd_max_n;
+    assert_eq!(v.manual_thrust(0.1), Some([fwd, fwd]));
+    // Half throttle, yaw right: left more than right (clockwise turn).
+    v.manual_control(0.2, 0.5, 0.25).unwrap();
+    let [l, r] = v.manual_thrust(0.3).unwrap();
+    assert!((l - fwd * 0.75 * 0.75).abs() < 1e-9 && (r - fwd * 0.25 * 0.25).abs() < 1e-9);
+    // Input older than MANUAL_TIMEOUT_S: neutral.
+    assert_eq!(v.manual_thrust(0.2 + MANUAL_TIMEOUT_S + 0.01), None);
+    // Disarmed: neutral.
+    v.manual_control(1.0, 1.0, 0.0).unwrap();
+    v.disarm(1.0, false).unwrap();
+    assert_eq!(v.manual_thrust(1.1), None);
+    // Other modes refuse it.
+    v.set_mode(1.2, Mode::Loiter).unwrap();
+    assert!(matches!(
+        v.manual_control(1.3, 1.0, 0.0),
+        Err(VehicleError::NotNow(_))
+    ));
+}
+
+#[test]
+fn prearm_failure_is_reported_every_30_s_while_disarmed() {
+    let mut v = vehicle();
+    let mut o = healthy_at(0.0, 0.0);
+    o.board_alive = false;
+    let mut t = 0.0;
+    while t < 65.0 {
+        t += 0.5;
+        v.observe(t, &o);
+    }
+    let n = texts(&v)
+        .iter()
+        .filter(|s| s.starts_with("PreArm: board not responding"))
+        .count();
+    assert_eq!(
+        n,
+        3,
+        "at the first failure, then every 30 s: {:?}",
+        texts(&v)
+    );
+}

@@ -135,6 +135,13 @@ pub fn format(params: &BTreeMap<String, f32>) -> String {
 
 /// Writes the table atomically (temp file + fsync + rename + fsync of the folder).
 pub fn save(path: &Path, params: &BTreeMap<String, f32>) -> Result<(), ParamFileError> {
+    write_atomic(path, format(params).as_bytes())
+}
+
+/// Replaces the file at `path` with `bytes` atomically: a reader sees the
+/// old content or the new, never a part (temp file + fsync + rename + fsync
+/// of the folder). Used for the parameters and the stored mission.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ParamFileError> {
     // One writer at a time in this process: saves share the temp file name.
     static SAVING: std::sync::Mutex<()> = std::sync::Mutex::new(());
     let _one = SAVING.lock().unwrap_or_else(|e| e.into_inner());
@@ -153,7 +160,7 @@ pub fn save(path: &Path, params: &BTreeMap<String, f32>) -> Result<(), ParamFile
     let tmp = dir.join(format!(".{file_name}.tmp-{}", std::process::id()));
     {
         let mut f = std::fs::File::create(&tmp).map_err(err)?;
-        f.write_all(format(params).as_bytes()).map_err(err)?;
+        f.write_all(bytes).map_err(err)?;
         f.sync_all().map_err(err)?;
     }
     if let Err(e) = std::fs::rename(&tmp, path) {

@@ -23,7 +23,7 @@ use std::time::{Duration, Instant};
 use autopilot::nav::{GnssSample, ImuSample};
 use autopilot::pipeline::{Pipeline, PipelineConfig, PipelineError, StateSource, TickOutput};
 use autopilot::vehicle::{Battery, Severity};
-use autopilot::vehicle::{NavStatus, Observation, VehicleHandle};
+use autopilot::vehicle::{GnssFixReport, NavStatus, Observation, VehicleHandle};
 use mavlink::dialects::common::MavSeverity;
 use mavlink_bridge::board::{
     BatteryReading, BoardEvent, BoardLink, BoardVersion, GnssReading, ImuReading, PROTOCOL_VERSION,
@@ -326,6 +326,20 @@ impl BoardTime {
     }
 }
 
+/// The board's GNSS reading as the vehicle reports it (GPS_RAW_INT).
+fn gnss_report(g: &GnssReading, age_s: f64) -> GnssFixReport {
+    GnssFixReport {
+        fix_type: g.fix_type,
+        satellites: g.satellites,
+        hdop: g.hdop,
+        lat_deg: g.lat_deg,
+        lon_deg: g.lon_deg,
+        h_acc_m: g.h_acc_m,
+        vel_ne_m_s: g.vel_north_m_s.zip(g.vel_east_m_s).map(|(n, e)| [n, e]),
+        age_s: age_s.max(0.0),
+    }
+}
+
 struct State {
     /// The whole cascade, estimator included: a gain change goes through
     /// `Pipeline::set_params`, which keeps the estimate and the disturbance
@@ -335,6 +349,8 @@ struct State {
     connected: bool,
     board_rx_s: Option<f64>,
     board_fault: bool,
+    /// The receiver's latest fix and when it arrived (loop clock, s), for GPS_RAW_INT.
+    last_gnss: Option<(GnssReading, f64)>,
     marker_us: Option<u64>,
     last_imu_arrival: Option<Instant>,
     time: BoardTime,
@@ -397,6 +413,7 @@ impl State {
             }
             BoardEvent::Gnss(g) => {
                 self.heard(g.time_usec, now_s);
+                self.last_gnss = Some((g, now_s));
                 if let Some(s) = self.gnss_sample(&g)
                     && self.in_order(1, s.time_s)
                 {
@@ -638,6 +655,7 @@ pub async fn run(
         connected: false,
         board_rx_s: None,
         board_fault: false,
+        last_gnss: None,
         marker_us: None,
         last_imu_arrival: None,
         time: BoardTime::new(io.clock.is_simulated()),
@@ -846,9 +864,10 @@ pub async fn run(
                 consumed_mah: b.consumed_mah,
                 remaining_pct: b.remaining_pct,
             }),
+            gnss: st.last_gnss.map(|(g, at)| gnss_report(&g, t - at)),
         };
         let texts = std::mem::take(&mut st.texts);
-        let (reference, ident, armed, mode, params_changed) = io.vehicle.with(|v| {
+        let (reference, ident, manual, armed, mode, params_changed) = io.vehicle.with(|v| {
             for (sev, text) in &texts {
                 v.board_text(t, *sev, text);
             }
@@ -857,6 +876,7 @@ pub async fn run(
             (
                 v.reference_at(t),
                 v.ident_command(),
+                v.manual_thrust(t),
                 v.armed(),
                 v.mode(),
                 changed.then(|| v.params().clone()),
@@ -903,17 +923,24 @@ pub async fn run(
         // Identification manoeuvres: open loop in thrust, under the same
         // board and estimate rules.
         let ident = ident.filter(|_| board_alive && nav_ok);
+        // The joystick in MANUAL: open loop, needs the board only (MANUAL
+        // is what is left when the estimate is not).
+        let manual = manual.filter(|_| board_alive && ident.is_none());
+        let open_loop = ident.map(|c| [c.left_n, c.right_n]).or(manual);
         // Without a healthy estimate the pipeline goes neutral by itself.
-        let out = match ident {
-            Some(c) => {
-                st.pipeline
-                    .tick_open_loop(t, tick_dt, StateSource::Estimator, c.left_n, c.right_n)
-            }
+        let out = match open_loop {
+            Some([l, r]) => st
+                .pipeline
+                .tick_open_loop(t, tick_dt, StateSource::Estimator, l, r),
             None => st
                 .pipeline
                 .tick(t, tick_dt, StateSource::Estimator, reference),
         };
-        let thrust = if out.neutral || (reference.is_none() && ident.is_none()) {
+        let thrust = if let Some(m) = manual {
+            // Open loop in thrust: what the joystick asks for, even without
+            // an estimate (the pipeline would go neutral).
+            m
+        } else if out.neutral || (reference.is_none() && ident.is_none()) {
             [0.0, 0.0]
         } else {
             [out.left_n, out.right_n]

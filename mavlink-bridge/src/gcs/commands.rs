@@ -3,9 +3,20 @@
 use autopilot::vehicle::{FORCE_ARM_MAGIC, GeoPoint, Mode, Severity, VehicleError};
 use mavlink::MessageData;
 use mavlink::dialects::common::{
-    COMMAND_ACK_DATA, MavMessage, MavModeFlag, REQUEST_DATA_STREAM_DATA, SET_MODE_DATA,
-    SET_POSITION_TARGET_GLOBAL_INT_DATA,
+    COMMAND_ACK_DATA, MANUAL_CONTROL_DATA, MavFrame, MavMessage, MavModeFlag,
+    REQUEST_DATA_STREAM_DATA, SET_MODE_DATA, SET_POSITION_TARGET_GLOBAL_INT_DATA,
+    SET_POSITION_TARGET_LOCAL_NED_DATA, TIMESYNC_DATA,
 };
+use nalgebra::Vector2;
+
+/// POSITION_TARGET_TYPEMASK bits: x and y ignored.
+const MASK_POS: u16 = 0b11;
+/// vx and vy ignored.
+const MASK_VEL: u16 = 0b1_1000;
+/// yaw and yaw rate ignored.
+const MASK_YAW: u16 = 0b1100_0000_0000;
+/// Least time between two announcements of a refused position target, s.
+const TARGET_REFUSAL_PERIOD_S: f64 = 5.0;
 
 use super::raw::{RawCommand, command_ack_payload};
 use super::{Out, Payload, Service, statustext};
@@ -24,6 +35,8 @@ pub mod id {
     pub const DO_SET_HOME: u16 = 179;
     /// MAV_CMD_DO_REPOSITION.
     pub const DO_REPOSITION: u16 = 192;
+    /// MAV_CMD_DO_FENCE_ENABLE: param1 0 off, 1 on, 2 "floor off" (no floor on a boat).
+    pub const DO_FENCE_ENABLE: u16 = 207;
     /// MAV_CMD_DO_SET_MISSION_CURRENT.
     pub const DO_SET_MISSION_CURRENT: u16 = 224;
     /// MAV_CMD_MISSION_START.
@@ -55,6 +68,8 @@ pub mod result {
     pub const DENIED: u8 = 2;
     /// MAV_RESULT_UNSUPPORTED.
     pub const UNSUPPORTED: u8 = 3;
+    /// MAV_RESULT_FAILED.
+    pub const FAILED: u8 = 4;
 }
 
 /// COMPONENT_ARM_DISARM param2 values that skip the checks: ArduPilot's
@@ -172,6 +187,33 @@ impl Service {
                 r
             }
             id::DO_CHANGE_SPEED => self.vehicle.lock().change_speed(now_s, f64::from(p[1])),
+            id::DO_FENCE_ENABLE => {
+                // Through FENCE_ENABLE, so it is validated, saved and shown
+                // like a parameter change (ArduPilot's AC_Fence::enable).
+                let x = p[0];
+                if (x - 2.0).abs() < 0.5 {
+                    Ok(()) // "disable floor only": a boat has no floor
+                } else if x.abs() < 0.5 || (x - 1.0).abs() < 0.5 {
+                    let on = x >= 0.5;
+                    let mut v = self.vehicle.lock();
+                    match v.param_set(now_s, "FENCE_ENABLE", f32::from(u8::from(on))) {
+                        Ok(_) => {
+                            let text = if on {
+                                "Fence enabled"
+                            } else {
+                                "Fence disabled"
+                            };
+                            v.announce(now_s, Severity::Info, text);
+                            Ok(())
+                        }
+                        Err(e) => Err(VehicleError::Denied(e.to_string())),
+                    }
+                } else {
+                    Err(VehicleError::Denied(format!(
+                        "DO_FENCE_ENABLE: param1 {x} invalid (0 off, 1 on, 2 floor off)"
+                    )))
+                }
+            }
             id::DO_REPOSITION => {
                 let (lat, lon) = c.lat_lon_deg();
                 let flags = if p[1].is_finite() {
@@ -195,19 +237,26 @@ impl Service {
                 r
             }
             id::DO_SET_MISSION_CURRENT => {
-                let seq = wire_to_item(p[0].max(0.0) as u16);
-                let r = self.vehicle.lock().set_current(now_s, seq);
-                if r.is_ok() {
-                    out.extend(
-                        self.stream_message(
-                            now_s,
-                            mavlink::dialects::common::MISSION_CURRENT_DATA::ID,
-                        )
-                        .into_iter()
-                        .map(Out::all),
-                    );
+                // param1 -1 = the current item (a reset only), param2 1 =
+                // reset DO_JUMP counters and a completed mission.
+                let seq = (p[0] >= -0.5).then(|| wire_to_item(p[0].max(0.0) as u16));
+                let reset = p[1] >= 0.5;
+                let r = self.vehicle.lock().set_current_reset(now_s, seq, reset);
+                // MISSION_CURRENT whether or not it changed (the command's definition).
+                let current: Vec<Out> = self
+                    .stream_message(now_s, mavlink::dialects::common::MISSION_CURRENT_DATA::ID)
+                    .into_iter()
+                    .map(Out::all)
+                    .collect();
+                if let Err(e) = r {
+                    // Out of range: MAV_RESULT_FAILED, as the command defines.
+                    self.refuse_text(now_s, &format!("DO_SET_MISSION_CURRENT: {e}"));
+                    let mut o = vec![self.ack(peer, frame, c.command, result::FAILED)];
+                    o.extend(current);
+                    return o;
                 }
-                r
+                out.extend(current);
+                Ok(())
             }
             id::GET_HOME_POSITION => {
                 out.extend(
@@ -322,28 +371,162 @@ impl Service {
         ]
     }
 
-    /// SET_POSITION_TARGET_GLOBAL_INT in GUIDED: go to lat/lon.
+    /// SET_POSITION_TARGET_GLOBAL_INT in GUIDED, type_mask honoured: a
+    /// position goes there (at the speed of the velocity, when one is given
+    /// too); a velocity alone is driven (NED) until it is 3 s old; the same
+    /// target again changes nothing, a new one continues the velocity.
     pub(super) fn position_target(
         &mut self,
         now_s: f64,
         _peer: PeerId,
         m: &SET_POSITION_TARGET_GLOBAL_INT_DATA,
     ) -> Vec<Out> {
-        // type_mask bits 0, 1: ignore x, y.
-        if m.type_mask.bits() & 0b11 != 0 {
-            self.refuse_text(now_s, "position target without a position ignored");
-            return Vec::new();
-        }
-        let target = GeoPoint {
+        let mask = m.type_mask.bits();
+        let target = (mask & MASK_POS == 0).then(|| GeoPoint {
             lat_deg: f64::from(m.lat_int) * 1e-7,
             lon_deg: f64::from(m.lon_int) * 1e-7,
             ..Default::default()
+        });
+        let vel = (mask & MASK_VEL == 0).then(|| Vector2::new(f64::from(m.vx), f64::from(m.vy)));
+        self.apply_target(now_s, mask, target, vel);
+        Vec::new()
+    }
+
+    /// SET_POSITION_TARGET_LOCAL_NED: as the global one, in MAV_FRAME_LOCAL_NED
+    /// (metres from the local origin), LOCAL_OFFSET_NED (from the boat),
+    /// BODY_NED (velocity in the body frame) or BODY_OFFSET_NED (position
+    /// offset and velocity in the body frame); other frames are refused.
+    pub(super) fn position_target_local(
+        &mut self,
+        now_s: f64,
+        m: &SET_POSITION_TARGET_LOCAL_NED_DATA,
+    ) -> Vec<Out> {
+        let mask = m.type_mask.bits();
+        let (origin, est) = {
+            let v = self.vehicle.lock();
+            (v.origin(), v.telemetry().observation.estimate)
         };
-        let r = self.vehicle.lock().guided_goto(now_s, target, false);
+        let (pos, psi) = est.map_or((None, 0.0), |s| (Some(s.position()), s.psi_rad));
+        let rot = |x: f64, y: f64| {
+            let (sn, cs) = psi.sin_cos();
+            Vector2::new(cs * x - sn * y, sn * x + cs * y)
+        };
+        let (px, py) = (f64::from(m.x), f64::from(m.y));
+        let (vx, vy) = (f64::from(m.vx), f64::from(m.vy));
+        let (p_ne, v_ne) = match m.coordinate_frame {
+            MavFrame::MAV_FRAME_LOCAL_NED => (Some(Vector2::new(px, py)), Vector2::new(vx, vy)),
+            MavFrame::MAV_FRAME_LOCAL_OFFSET_NED => {
+                (pos.map(|p| p + Vector2::new(px, py)), Vector2::new(vx, vy))
+            }
+            MavFrame::MAV_FRAME_BODY_NED => (pos.map(|p| p + rot(px, py)), rot(vx, vy)),
+            MavFrame::MAV_FRAME_BODY_OFFSET_NED => (pos.map(|p| p + rot(px, py)), rot(vx, vy)),
+            f => {
+                self.target_refused(now_s, &format!("position target frame {f:?} not supported"));
+                return Vec::new();
+            }
+        };
+        let target = if mask & MASK_POS == 0 {
+            match p_ne.and_then(|ne| autopilot::vehicle::deps::from_ne(&origin, ne)) {
+                Some(g) => Some(g),
+                None => {
+                    self.target_refused(now_s, "position target refused: no position estimate");
+                    return Vec::new();
+                }
+            }
+        } else {
+            None
+        };
+        let vel = (mask & MASK_VEL == 0).then_some(v_ne);
+        self.apply_target(now_s, mask, target, vel);
+        Vec::new()
+    }
+
+    fn apply_target(
+        &mut self,
+        now_s: f64,
+        mask: u16,
+        target: Option<GeoPoint>,
+        vel: Option<Vector2<f64>>,
+    ) {
+        let r = match (target, vel) {
+            (Some(g), v) => {
+                let speed = v.map(|v| v.norm()).filter(|s| *s > 0.01);
+                self.vehicle.lock().guided_goto_at(now_s, g, false, speed)
+            }
+            (None, Some(v)) => self.vehicle.lock().guided_velocity(now_s, v),
+            (None, None) if mask & MASK_YAW != MASK_YAW => Err(VehicleError::Denied(
+                "yaw-only targets not supported: the heading follows the path".into(),
+            )),
+            (None, None) => Err(VehicleError::Denied(
+                "target without position or velocity".into(),
+            )),
+        };
         if let Err(e) = r {
-            self.refuse_text(now_s, &format!("position target refused: {e}"));
+            self.target_refused(now_s, &format!("position target refused: {e}"));
+        }
+    }
+
+    /// Announces a refused position target at most every 5 s (clients
+    /// stream them at 10 Hz or more).
+    fn target_refused(&mut self, now_s: f64, text: &str) {
+        if self
+            .target_refusal_s
+            .is_some_and(|t| now_s - t < TARGET_REFUSAL_PERIOD_S && now_s >= t)
+        {
+            return;
+        }
+        self.target_refusal_s = Some(now_s);
+        self.refuse_text(now_s, text);
+    }
+
+    /// MANUAL_CONTROL (a joystick in QGC) in MANUAL: x throttle, r yaw
+    /// (clockwise positive), each -1000..1000 (INT16_MAX = axis unused);
+    /// outside MANUAL it is ignored (QGC sends it in every mode).
+    pub(super) fn manual_control(&mut self, now_s: f64, m: &MANUAL_CONTROL_DATA) -> Vec<Out> {
+        if m.target != 0 && m.target != super::SYSTEM_ID {
+            self.stats.not_for_us += 1;
+            return Vec::new();
+        }
+        let axis = |a: i16| {
+            if a == i16::MAX {
+                0.0
+            } else {
+                f64::from(a) / 1000.0
+            }
+        };
+        if let Err(e) = self
+            .vehicle
+            .lock()
+            .manual_control(now_s, axis(m.x), axis(m.r))
+        {
+            tracing::trace!("MANUAL_CONTROL ignored: {e}");
         }
         Vec::new()
+    }
+
+    /// TIMESYNC: a request (tc1 = 0) is answered with tc1 = our time since
+    /// boot in ns and ts1 echoed, as the message defines; replies to
+    /// requests of others (tc1 != 0) are ignored (we send none).
+    pub(super) fn timesync(
+        &mut self,
+        now_s: f64,
+        peer: PeerId,
+        frame: &RawFrame,
+        m: &TIMESYNC_DATA,
+    ) -> Vec<Out> {
+        if m.tc1 != 0 {
+            return Vec::new();
+        }
+        let ns = ((now_s - self.boot_s).max(0.0) * 1e9) as i64;
+        vec![Out::to(
+            peer,
+            MavMessage::TIMESYNC(TIMESYNC_DATA {
+                tc1: ns.max(1),
+                ts1: m.ts1,
+                target_system: frame.system_id,
+                target_component: frame.component_id,
+            }),
+        )]
     }
 
     /// REQUEST_DATA_STREAM (legacy, MAVProxy still sends it): rates per group.

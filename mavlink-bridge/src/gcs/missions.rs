@@ -10,6 +10,13 @@
 //! MISSION_REQUEST_INT (or the legacy MISSION_REQUEST, answered with
 //! MISSION_ITEM as ArduPilot does) is answered with the item.
 //!
+//! Partial write (MISSION_WRITE_PARTIAL_LIST start..=end, as ArduPilot:
+//! start and end at most the list's wire count, so one item may be
+//! appended): those items are requested, then replace their seqs in a copy
+//! of the list, checked and stored as a whole. MISSION_REQUEST_PARTIAL_LIST
+//! is answered with the items of the range. Each list has its own opaque id
+//! ([`autopilot::vehicle::Vehicle::plan_id`]) in MISSION_ACK and MISSION_COUNT.
+//!
 //! MISSION lists number items as ArduPilot does: seq 0 is home. An upload's
 //! seq 0 (QGC sends its planned home there, absolute frame) is taken and
 //! dropped; a download's seq 0 is the current home (NAV_WAYPOINT, frame
@@ -20,8 +27,9 @@ use autopilot::vehicle::{MissionError, MissionItem, MissionType, mission::MAX_IT
 use mavlink::MessageData;
 use mavlink::dialects::common::{
     MISSION_ACK_DATA, MISSION_COUNT_DATA, MISSION_CURRENT_DATA, MISSION_ITEM_DATA,
-    MISSION_ITEM_INT_DATA, MISSION_REQUEST_INT_DATA, MavCmd, MavFrame, MavMessage,
-    MavMissionResult, MavMissionType,
+    MISSION_ITEM_INT_DATA, MISSION_REQUEST_INT_DATA, MISSION_REQUEST_PARTIAL_LIST_DATA,
+    MISSION_WRITE_PARTIAL_LIST_DATA, MavCmd, MavFrame, MavMessage, MavMissionResult,
+    MavMissionType,
 };
 use num_traits::FromPrimitive;
 
@@ -38,6 +46,10 @@ pub(super) struct Upload {
     count: u16,
     /// Wire items received so far (home included).
     received: u16,
+    /// Wire seq of the first item requested (0 for a whole upload).
+    first_seq: u16,
+    /// A partial write: the list it updates (items before and after the range kept).
+    base: Option<Vec<MissionItem>>,
     items: Vec<MissionItem>,
     target_system: u8,
     target_component: u8,
@@ -95,7 +107,8 @@ impl Service {
                 target_component: tc,
                 mavtype: r,
                 mission_type: t,
-                opaque_id: self.vehicle.lock().mission_version(),
+                opaque_id: MissionType::from_mav(t as u8)
+                    .map_or(0, |mt| self.vehicle.lock().plan_id(mt)),
             }),
         )
     }
@@ -184,6 +197,8 @@ impl Service {
             mission_type: mt,
             count: m.count,
             received: 0,
+            first_seq: 0,
+            base: None,
             items: Vec::with_capacity(usize::from(m.count)),
             target_system: ts,
             target_component: tc,
@@ -216,7 +231,7 @@ impl Service {
                 ),
             ];
         };
-        let expected = up.received;
+        let expected = up.first_seq + up.received;
         let mt_wire = mav_type(up.mission_type);
         if it.seq != expected {
             // Duplicate or out of order: ask again for the one we need.
@@ -247,14 +262,25 @@ impl Service {
         up.retries = 0;
         up.last_request_s = now_s;
         if up.received < up.count {
-            let out = vec![self.request_item(peer, &up, up.received)];
+            let out = vec![self.request_item(peer, &up, up.first_seq + up.received)];
             self.uploads.insert(peer, up);
             return out;
         }
+        let items = match up.base.take() {
+            None => up.items,
+            Some(mut base) => {
+                // List indices of the range (a home seq 0 in it is skipped).
+                let off = home_offset(up.mission_type);
+                let from = usize::from(up.first_seq.max(off) - off).min(base.len());
+                let to = (from + up.items.len()).min(base.len());
+                base.splice(from..to, up.items);
+                base
+            }
+        };
         let r = self
             .vehicle
             .lock()
-            .replace_mission(now_s, up.mission_type, up.items);
+            .replace_mission(now_s, up.mission_type, items);
         match r {
             Ok(()) => vec![self.mission_ack(
                 peer,
@@ -307,7 +333,7 @@ impl Service {
             }
             up.retries += 1;
             up.last_request_s = now_s;
-            out.push(self.request_item(peer, &up, up.received));
+            out.push(self.request_item(peer, &up, up.first_seq + up.received));
             self.uploads.insert(peer, up);
         }
     }
@@ -324,7 +350,7 @@ impl Service {
         };
         let v = self.vehicle.lock();
         let count = v.mission(mt).len() as u16 + home_offset(mt);
-        let opaque_id = v.mission_version();
+        let opaque_id = v.plan_id(mt);
         drop(v);
         vec![Out::to(
             peer,
@@ -462,20 +488,102 @@ impl Service {
             .vehicle
             .lock()
             .set_current(now_s, super::commands::wire_to_item(seq));
-        match r {
-            Ok(()) => self
-                .stream_message(now_s, MISSION_CURRENT_DATA::ID)
-                .into_iter()
-                .map(Out::all)
-                .collect(),
-            Err(e) => {
-                self.vehicle.lock().announce(
-                    now_s,
-                    autopilot::vehicle::Severity::Error,
-                    format!("MISSION_SET_CURRENT refused: {e}"),
-                );
-                Vec::new()
-            }
+        if let Err(e) = r {
+            self.vehicle.lock().announce(
+                now_s,
+                autopilot::vehicle::Severity::Error,
+                format!("MISSION_SET_CURRENT refused: {e}"),
+            );
         }
+        // MISSION_CURRENT whether or not the item changed, as the message's
+        // definition asks (the GCS sees the refusal as an unchanged seq).
+        self.stream_message(now_s, MISSION_CURRENT_DATA::ID)
+            .into_iter()
+            .map(Out::all)
+            .collect()
+    }
+
+    /// MISSION_WRITE_PARTIAL_LIST: requests the items start..=end (wire
+    /// seqs), then stores them over those of the current list; refused with
+    /// MAV_MISSION_ERROR when the range is outside the list, as ArduPilot.
+    pub(super) fn mission_write_partial(
+        &mut self,
+        now_s: f64,
+        peer: PeerId,
+        f: &RawFrame,
+        m: &MISSION_WRITE_PARTIAL_LIST_DATA,
+    ) -> Vec<Out> {
+        let (ts, tc) = (f.system_id, f.component_id);
+        let Some(mt) = MissionType::from_mav(m.mission_type as u8) else {
+            return vec![self.unsupported_type(peer, f, m.mission_type as u8)];
+        };
+        let base = self.vehicle.lock().mission(mt).to_vec();
+        let wire_count = base.len() as i32 + i32::from(home_offset(mt));
+        let (start, end) = (i32::from(m.start_index), i32::from(m.end_index));
+        if start < 0 || end < start || start > wire_count || end > wire_count {
+            self.vehicle.lock().announce(
+                now_s,
+                autopilot::vehicle::Severity::Warning,
+                format!(
+                    "Partial mission write {start}..{end} refused: the list has {wire_count} items"
+                ),
+            );
+            return vec![self.mission_ack(
+                peer,
+                ts,
+                tc,
+                mav_type(mt),
+                MavMissionResult::MAV_MISSION_ERROR,
+            )];
+        }
+        self.uploads.remove(&peer);
+        let up = Upload {
+            mission_type: mt,
+            count: (end - start + 1) as u16,
+            received: 0,
+            first_seq: start as u16,
+            base: Some(base),
+            items: Vec::new(),
+            target_system: ts,
+            target_component: tc,
+            last_request_s: now_s,
+            retries: 0,
+        };
+        let out = vec![self.request_item(peer, &up, up.first_seq)];
+        self.uploads.insert(peer, up);
+        out
+    }
+
+    /// MISSION_REQUEST_PARTIAL_LIST: the items start..=end (end -1 = to the
+    /// end of the list), each as MISSION_ITEM_INT.
+    pub(super) fn mission_request_partial(
+        &mut self,
+        peer: PeerId,
+        f: &RawFrame,
+        m: &MISSION_REQUEST_PARTIAL_LIST_DATA,
+    ) -> Vec<Out> {
+        let (ts, tc) = (f.system_id, f.component_id);
+        let Some(mt) = MissionType::from_mav(m.mission_type as u8) else {
+            return vec![self.unsupported_type(peer, f, m.mission_type as u8)];
+        };
+        let wire_count = self.vehicle.lock().mission(mt).len() as i32 + i32::from(home_offset(mt));
+        let start = i32::from(m.start_index);
+        let end = if m.end_index < 0 {
+            wire_count - 1
+        } else {
+            i32::from(m.end_index)
+        };
+        if start < 0 || end < start || end >= wire_count {
+            return vec![self.mission_ack(
+                peer,
+                ts,
+                tc,
+                mav_type(mt),
+                MavMissionResult::MAV_MISSION_INVALID_SEQUENCE,
+            )];
+        }
+        (start..=end)
+            .flat_map(|seq| self.mission_request(peer, f, seq as u16, mt.to_mav(), true))
+            .collect()
     }
 }

@@ -174,6 +174,8 @@ pub struct Service {
     stats: ServiceStats,
     /// Framing errors of the links (SYS_STATUS.errors_comm), set by the server.
     link_errors: u64,
+    /// When a refused position target was last announced, s.
+    target_refusal_s: Option<f64>,
 }
 
 impl Service {
@@ -190,6 +192,7 @@ impl Service {
             boot_s: now_s,
             stats: ServiceStats::default(),
             link_errors: 0,
+            target_refusal_s: None,
         }
     }
 
@@ -357,6 +360,12 @@ impl Service {
                 self.mission_clear(now_s, peer, frame, m.mission_type as u8)
             }
             MavMessage::MISSION_SET_CURRENT(m) => self.mission_set_current(now_s, peer, m.seq),
+            MavMessage::MISSION_WRITE_PARTIAL_LIST(m) => {
+                self.mission_write_partial(now_s, peer, frame, &m)
+            }
+            MavMessage::MISSION_REQUEST_PARTIAL_LIST(m) => {
+                self.mission_request_partial(peer, frame, &m)
+            }
             MavMessage::MISSION_ACK(_) => Vec::new(), // end of a download: nothing to do
             MavMessage::SET_MODE(m) => self.set_mode_msg(now_s, peer, frame, &m),
             MavMessage::FILE_TRANSFER_PROTOCOL(m) => self.ftp(peer, frame, &m),
@@ -367,6 +376,9 @@ impl Service {
                 self.streams_of(now_s, peer).radio_status(m.txbuf);
                 Vec::new()
             }
+            MavMessage::TIMESYNC(m) => self.timesync(now_s, peer, frame, &m),
+            MavMessage::SET_POSITION_TARGET_LOCAL_NED(m) => self.position_target_local(now_s, &m),
+            MavMessage::MANUAL_CONTROL(m) => self.manual_control(now_s, &m),
             _ => Vec::new(),
         }
     }

@@ -11,6 +11,7 @@ use std::collections::BTreeMap;
 use autopilot::vehicle::{MissionState, Mode, SystemState};
 use mavlink::MessageData;
 use mavlink::dialects::common::*;
+use num_traits::FromPrimitive;
 
 use super::Service;
 
@@ -33,6 +34,12 @@ pub fn default_intervals() -> Vec<(u32, f64)> {
         // QGC's APM plugin re-requests every stream when BATTERY_STATUS is
         // missing for 10 s (APMFirmwarePlugin::adjustIncomingMavlinkMessage).
         (BATTERY_STATUS_DATA::ID, 1.0),
+        (NAV_CONTROLLER_OUTPUT_DATA::ID, 0.5),
+        (SERVO_OUTPUT_RAW_DATA::ID, 0.5),
+        (EXTENDED_SYS_STATE_DATA::ID, 1.0),
+        (SYSTEM_TIME_DATA::ID, 5.0),
+        (FENCE_STATUS_DATA::ID, 1.0),
+        (POSITION_TARGET_GLOBAL_INT_DATA::ID, 0.5),
     ]
 }
 
@@ -188,11 +195,16 @@ impl Streams {
                 .filter(|i| *i != HEARTBEAT_DATA::ID)
                 .collect(),
             1 => vec![GPS_RAW_INT_DATA::ID],
+            // ArduPilot's EXTENDED_STATUS (and RC_CHANNELS for the servos).
             2 => vec![
                 SYS_STATUS_DATA::ID,
                 MISSION_CURRENT_DATA::ID,
                 GPS_RAW_INT_DATA::ID,
+                NAV_CONTROLLER_OUTPUT_DATA::ID,
+                FENCE_STATUS_DATA::ID,
+                POSITION_TARGET_GLOBAL_INT_DATA::ID,
             ],
+            3 => vec![SERVO_OUTPUT_RAW_DATA::ID],
             // ArduPilot's EXTRA3 carries BATTERY_STATUS.
             6 => vec![GLOBAL_POSITION_INT_DATA::ID, LOCAL_POSITION_NED_DATA::ID],
             10 => vec![ATTITUDE_DATA::ID],
@@ -201,6 +213,8 @@ impl Streams {
                 ACTUATOR_OUTPUT_STATUS_DATA::ID,
                 NAMED_VALUE_FLOAT_DATA::ID,
                 BATTERY_STATUS_DATA::ID,
+                SYSTEM_TIME_DATA::ID,
+                EXTENDED_SYS_STATE_DATA::ID,
             ],
             _ => Vec::new(),
         };
@@ -214,6 +228,19 @@ impl Streams {
             self.next_s.insert(id, now_s);
         }
     }
+}
+
+/// A receiver fix older than this is reported as no fix, s.
+const GNSS_STALE_S: f64 = 2.0;
+
+/// UTC now, microseconds since the Unix epoch; 0 (unknown) when the clock
+/// is before 2020 (a computer that has not set its clock).
+fn unix_time_us() -> u64 {
+    const Y2020_US: u64 = 1_577_836_800_000_000;
+    let now = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_micros() as u64);
+    if now < Y2020_US { 0 } else { now }
 }
 
 fn cd(rad: f64) -> u16 {
@@ -467,43 +494,161 @@ impl Service {
                 })
             }
             GPS_RAW_INT_DATA::ID => {
-                // From the estimate (the board's raw fixes are not forwarded
-                // to the vehicle); fix type from the estimator's GNSS health.
-                let fix = if obs.nav.gnss_ok() {
-                    GpsFixType::GPS_FIX_TYPE_RTK_FIXED
-                } else {
-                    GpsFixType::GPS_FIX_TYPE_NO_FIX
+                // The receiver's own fix as the board reported it (GPS_INPUT):
+                // fix type, satellites and HDOP as sent; a fix older than
+                // GNSS_STALE_S is reported as no fix.
+                let Some(g) = obs.gnss else {
+                    return vec![MavMessage::GPS_RAW_INT(GPS_RAW_INT_DATA {
+                        time_usec: t_us,
+                        fix_type: GpsFixType::GPS_FIX_TYPE_NO_GPS,
+                        eph: u16::MAX,
+                        epv: u16::MAX,
+                        vel: u16::MAX,
+                        cog: u16::MAX,
+                        satellites_visible: u8::MAX,
+                        ..Default::default()
+                    })];
                 };
-                let (lat, lon) = geo.map_or((0, 0), |g| {
+                let fix = if g.age_s > GNSS_STALE_S {
+                    GpsFixType::GPS_FIX_TYPE_NO_FIX
+                } else {
+                    GpsFixType::from_u8(g.fix_type).unwrap_or(GpsFixType::GPS_FIX_TYPE_NO_FIX)
+                };
+                let (vel, cog) = g.vel_ne_m_s.map_or((u16::MAX, u16::MAX), |[n, e]| {
                     (
-                        (g.lat_deg * 1e7).round() as i32,
-                        (g.lon_deg * 1e7).round() as i32,
+                        (n.hypot(e) * 100.0).clamp(0.0, 65534.0) as u16,
+                        cd(e.atan2(n)),
                     )
                 });
-                let h_acc_mm = obs
-                    .nav
-                    .position_std_m
-                    .map_or(u32::MAX, |s| (s * 1000.0).clamp(0.0, 4e9) as u32);
                 MavMessage::GPS_RAW_INT(GPS_RAW_INT_DATA {
                     time_usec: t_us,
-                    lat,
-                    lon,
+                    lat: (g.lat_deg * 1e7).round() as i32,
+                    lon: (g.lon_deg * 1e7).round() as i32,
                     alt: (v.origin().alt_m * 1000.0) as i32,
-                    eph: obs
-                        .nav
-                        .position_std_m
-                        .map_or(u16::MAX, |s| (s * 100.0).clamp(0.0, 65534.0) as u16),
+                    // eph is HDOP * 100 (unitless), UINT16_MAX when unknown.
+                    eph: g
+                        .hdop
+                        .map_or(u16::MAX, |h| (h * 100.0).round().clamp(0.0, 65534.0) as u16),
                     epv: u16::MAX,
-                    vel: (tel.ground_speed_m_s * 100.0).clamp(0.0, 65534.0) as u16,
-                    cog: cd(tel.course_rad),
+                    vel,
+                    cog,
                     fix_type: fix,
-                    satellites_visible: if obs.nav.gnss_ok() { 20 } else { 0 },
+                    satellites_visible: g.satellites,
                     alt_ellipsoid: 0,
-                    h_acc: h_acc_mm,
+                    h_acc: g
+                        .h_acc_m
+                        .map_or(0, |a| (a * 1000.0).round().clamp(0.0, 4e9) as u32),
                     v_acc: 0,
                     vel_acc: 0,
                     hdg_acc: 0,
                     yaw: 0,
+                })
+            }
+            NAV_CONTROLLER_OUTPUT_DATA::ID => {
+                // Towards the path's next target; bearings in degrees.
+                let (Some(s), Some(target)) = (est, v.nav_target_m()) else {
+                    return Vec::new();
+                };
+                let to = target - s.position();
+                let deg = |rad: f64| (cd(rad) / 100) as i16;
+                let r = tel.reference;
+                let nav_bearing = r
+                    .filter(|r| r.vel_m_s.norm() > 1e-3)
+                    .map_or(s.psi_rad, |r| r.vel_m_s.y.atan2(r.vel_m_s.x));
+                let speed_error = r.map_or(0.0, |r| r.vel_m_s.norm() - tel.ground_speed_m_s);
+                MavMessage::NAV_CONTROLLER_OUTPUT(NAV_CONTROLLER_OUTPUT_DATA {
+                    nav_roll: 0.0,
+                    nav_pitch: 0.0,
+                    nav_bearing: deg(nav_bearing),
+                    target_bearing: deg(to.y.atan2(to.x)),
+                    wp_dist: to.norm().round().clamp(0.0, 65535.0) as u16,
+                    alt_error: 0.0,
+                    aspd_error: speed_error as f32,
+                    // Lateral (sway) tracking error of the controlled point, m.
+                    xtrack_error: obs.tracking_error_m.map_or(0.0, |e| e.y as f32),
+                })
+            }
+            SERVO_OUTPUT_RAW_DATA::ID => {
+                // Servo 1 left, servo 2 right thruster, as PWM: 1500 us
+                // neutral, 1100..1900 us full reverse..forward (ArduPilot's
+                // SERVOn_MIN/MAX defaults) of the board's normalised command.
+                let m = v.model();
+                let pwm = |t: f64| {
+                    let c =
+                        crate::board::thrust_to_command(t, m.thrust_fwd_max_n, m.thrust_rev_max_n);
+                    (1500.0 + 400.0 * f64::from(c)).round() as u16
+                };
+                MavMessage::SERVO_OUTPUT_RAW(SERVO_OUTPUT_RAW_DATA {
+                    time_usec: t_us as u32,
+                    port: 0,
+                    servo1_raw: pwm(obs.thrust_n[0]),
+                    servo2_raw: pwm(obs.thrust_n[1]),
+                    ..Default::default()
+                })
+            }
+            EXTENDED_SYS_STATE_DATA::ID => {
+                // Landed state UNDEFINED, as ArduPilot Rover: QGC's
+                // Vehicle::_handleExtendedSysState would take ON_GROUND as
+                // "not flying" and hide RTL and Pause on a moving boat.
+                MavMessage::EXTENDED_SYS_STATE(EXTENDED_SYS_STATE_DATA {
+                    vtol_state: MavVtolState::MAV_VTOL_STATE_UNDEFINED,
+                    landed_state: MavLandedState::MAV_LANDED_STATE_UNDEFINED,
+                })
+            }
+            SYSTEM_TIME_DATA::ID => MavMessage::SYSTEM_TIME(SYSTEM_TIME_DATA {
+                // The computer's UTC (NTP- or GNSS-disciplined on the boat);
+                // 0 = unknown when its clock is before 2020.
+                time_unix_usec: unix_time_us(),
+                time_boot_ms: t_ms,
+            }),
+            FENCE_STATUS_DATA::ID => {
+                if !v.params().fence.enable {
+                    return Vec::new(); // ArduPilot sends it only with the fence on
+                }
+                let (count, last) = v.fence_breaches();
+                let breached = v.failsafes().fence;
+                MavMessage::FENCE_STATUS(FENCE_STATUS_DATA {
+                    breach_status: u8::from(breached),
+                    breach_count: count,
+                    breach_type: if breached {
+                        FenceBreach::FENCE_BREACH_BOUNDARY
+                    } else {
+                        FenceBreach::FENCE_BREACH_NONE
+                    },
+                    breach_time: last.map_or(0, |t| self.time_boot_ms(t)),
+                    // FENCE_ACTION acts by a mode change, not a velocity limit.
+                    breach_mitigation: FenceMitigate::FENCE_MITIGATE_NONE,
+                })
+            }
+            POSITION_TARGET_GLOBAL_INT_DATA::ID => {
+                // GUIDED only, as ArduPilot Rover: the reference now.
+                if v.mode() != Mode::Guided {
+                    return Vec::new();
+                }
+                let Some(r) = tel.reference else {
+                    return Vec::new();
+                };
+                let Some(g) = autopilot::vehicle::deps::from_ne(&v.origin(), r.pos_m) else {
+                    return Vec::new();
+                };
+                type M = PositionTargetTypemask;
+                MavMessage::POSITION_TARGET_GLOBAL_INT(POSITION_TARGET_GLOBAL_INT_DATA {
+                    time_boot_ms: t_ms,
+                    coordinate_frame: MavFrame::MAV_FRAME_GLOBAL_INT,
+                    // Position and horizontal velocity given; the rest ignored.
+                    type_mask: M::POSITION_TARGET_TYPEMASK_Z_IGNORE
+                        | M::POSITION_TARGET_TYPEMASK_VZ_IGNORE
+                        | M::POSITION_TARGET_TYPEMASK_AX_IGNORE
+                        | M::POSITION_TARGET_TYPEMASK_AY_IGNORE
+                        | M::POSITION_TARGET_TYPEMASK_AZ_IGNORE
+                        | M::POSITION_TARGET_TYPEMASK_YAW_IGNORE
+                        | M::POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE,
+                    lat_int: (g.lat_deg * 1e7).round() as i32,
+                    lon_int: (g.lon_deg * 1e7).round() as i32,
+                    alt: 0.0,
+                    vx: r.vel_m_s.x as f32,
+                    vy: r.vel_m_s.y as f32,
+                    ..Default::default()
                 })
             }
             VFR_HUD_DATA::ID => {
@@ -566,9 +711,9 @@ impl Service {
                         }
                     },
                     mission_mode: u8::from(v.mode() == Mode::Auto),
-                    mission_id: v.mission_version(),
-                    fence_id: 0,
-                    rally_points_id: 0,
+                    mission_id: v.plan_id(autopilot::vehicle::MissionType::Mission),
+                    fence_id: v.plan_id(autopilot::vehicle::MissionType::Fence),
+                    rally_points_id: v.plan_id(autopilot::vehicle::MissionType::Rally),
                 })
             }
             ACTUATOR_OUTPUT_STATUS_DATA::ID => {

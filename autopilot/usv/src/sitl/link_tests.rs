@@ -431,6 +431,53 @@ async fn parameters_persist_across_sessions() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn mission_fence_and_home_persist_across_sessions() {
+    use autopilot::vehicle::{GeoPoint, MissionItem, MissionType};
+    let dir = tempfile::tempdir().unwrap();
+    let s = start_sitl(sitl_options(dir.path(), None), None)
+        .await
+        .expect("session");
+    let home = s.vehicle.with(|v| v.home());
+    let wp = |dn: f64| MissionItem::waypoint(home.lat_deg + dn, home.lon_deg);
+    let mission = vec![wp(1e-4), wp(2e-4)];
+    let mut circle = wp(0.0);
+    circle.command = autopilot::vehicle::mission::cmd::NAV_FENCE_CIRCLE_INCLUSION;
+    circle.params[0] = 150.0;
+    let new_home = GeoPoint::new(home.lat_deg + 5e-5, home.lon_deg, 0.0);
+    s.vehicle.with(|v| {
+        v.replace_mission(0.0, MissionType::Mission, mission.clone())
+            .unwrap();
+        v.replace_mission(0.0, MissionType::Fence, vec![circle])
+            .unwrap();
+        v.set_home(0.0, Some(new_home)).unwrap();
+    });
+    let id = s.vehicle.with(|v| v.plan_id(MissionType::Mission));
+    s.stop().await.expect("stopped");
+    assert!(dir.path().join("mission.json").exists());
+    // No temporary file left beside it.
+    let leftovers: Vec<_> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| e.file_name().to_string_lossy().contains(".tmp"))
+        .collect();
+    assert!(leftovers.is_empty(), "{leftovers:?}");
+    let s = start_sitl(sitl_options(dir.path(), None), None)
+        .await
+        .expect("second session");
+    s.vehicle.with(|v| {
+        assert_eq!(v.mission(MissionType::Mission), &mission[..]);
+        assert_eq!(v.mission(MissionType::Fence), &[circle][..]);
+        assert_eq!(v.home(), new_home);
+        assert_eq!(
+            v.plan_id(MissionType::Mission),
+            id,
+            "same opaque id after restart"
+        );
+    });
+    s.stop().await.expect("stopped");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn loop_survives_board_unplug_mid_mission() {
     let dir = tempfile::tempdir().unwrap();
     let mut opts = sitl_options(dir.path(), None);

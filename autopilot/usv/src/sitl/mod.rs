@@ -124,6 +124,44 @@ fn data_dir(param_path: &Path) -> &Path {
     }
 }
 
+/// The stored mission, fence and home: `mission.json` next to the parameter file.
+pub const PLAN_FILE_NAME: &str = "mission.json";
+
+/// Where the mission, fence and home are stored (next to the parameters).
+pub fn plan_file_path(param_path: &Path) -> PathBuf {
+    data_dir(param_path).join(PLAN_FILE_NAME)
+}
+
+/// Restores the stored mission, fence and home, if any. A file that does
+/// not parse, or a list that fails the upload checks, is skipped with a
+/// warning (the vehicle starts without it), never a failed start.
+fn restore_plans(v: &mut Vehicle, path: &Path) {
+    let text = match std::fs::read_to_string(path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return,
+        Err(e) => {
+            tracing::warn!(file = %path.display(), error = %e, "stored mission not read");
+            return;
+        }
+    };
+    match serde_json::from_str::<autopilot::vehicle::StoredPlans>(&text) {
+        Ok(p) => {
+            let n = (p.mission.len(), p.fence.len());
+            match v.restore_plans(0.0, p) {
+                Ok(()) => {
+                    tracing::info!(file = %path.display(), mission = n.0, fence = n.1, "mission, fence and home reloaded")
+                }
+                Err(e) => {
+                    tracing::warn!(file = %path.display(), error = %e, "stored mission partly refused")
+                }
+            }
+        }
+        Err(e) => {
+            tracing::warn!(file = %path.display(), error = %e, "stored mission does not parse; ignored")
+        }
+    }
+}
+
 /// Where the parameter file lives: `[log] param_file`, `$USV_PARAM_FILE`,
 /// `$USV_RUN_DIR/params.parm`, else `params.parm` next to the timestamped run folders.
 pub fn param_file_path(cfg: &UsvConfig, run_dir: &Path, runs_base: &Path) -> PathBuf {
@@ -172,6 +210,7 @@ fn build_vehicle(
     if !stored.is_empty() {
         tracing::info!(file = %param_path.display(), count = stored.len(), "parameters reloaded");
     }
+    restore_plans(&mut v, &plan_file_path(param_path));
     if let Some(path) = params_file {
         let lines = param_file::load_user_file(path).map_err(CliError::Config)?;
         for l in &lines {
@@ -188,13 +227,19 @@ fn build_vehicle(
     Ok((VehicleHandle::new(v), list))
 }
 
-/// Saves the parameters whenever they change (checked once a second, wall
-/// time), and once more when the session stops.
+/// Saves the parameters, and the mission, fence and home
+/// ([`PLAN_FILE_NAME`]), whenever they change (checked once a second, wall
+/// time), and once more when the session stops; each file atomically.
 struct ParamSaver {
     stop: watch::Sender<bool>,
     task: tokio::task::JoinHandle<()>,
     vehicle: VehicleHandle,
     path: PathBuf,
+}
+
+fn save_plans(path: &Path, plans: &autopilot::vehicle::StoredPlans) -> Result<(), String> {
+    let json = serde_json::to_string_pretty(plans).map_err(|e| e.to_string())?;
+    param_file::write_atomic(path, json.as_bytes()).map_err(|e| e.to_string())
 }
 
 fn param_snapshot(vehicle: &VehicleHandle) -> BTreeMap<String, f32> {
@@ -212,6 +257,8 @@ fn spawn_param_saver(
 ) -> ParamSaver {
     let (stop, mut stop_rx) = watch::channel(false);
     let (v, p) = (vehicle.clone(), path.clone());
+    let plan_path = plan_file_path(&path);
+    let mut last_plans = vehicle.with(|v| v.stored_plans());
     let task = tokio::spawn(async move {
         let mut every = tokio::time::interval(Duration::from_secs(1));
         every.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
@@ -220,6 +267,20 @@ fn spawn_param_saver(
             tokio::select! {
                 _ = every.tick() => {}
                 _ = stop_rx.wait_for(|&s| s) => return,
+            }
+            let plans = v.with(|v| v.stored_plans());
+            if plans != last_plans {
+                let (pp, t) = (plan_path.clone(), plans.clone());
+                match tokio::task::spawn_blocking(move || save_plans(&pp, &t)).await {
+                    Ok(Ok(())) => {
+                        tracing::info!(file = %plan_path.display(), "mission saved");
+                        last_plans = plans;
+                    }
+                    Ok(Err(e)) => {
+                        tracing::error!(error = %e, "saving the mission failed; will retry")
+                    }
+                    Err(e) => tracing::error!(error = %e, "mission saver task failed"),
+                }
             }
             let now = param_snapshot(&v);
             if now != last {
@@ -252,6 +313,10 @@ impl ParamSaver {
         let _ = self.task.await;
         if let Err(e) = param_file::save(&self.path, &param_snapshot(&self.vehicle)) {
             tracing::error!(error = %e, "saving parameters failed");
+        }
+        let plans = self.vehicle.with(|v| v.stored_plans());
+        if let Err(e) = save_plans(&plan_file_path(&self.path), &plans) {
+            tracing::error!(error = %e, "saving the mission failed");
         }
     }
 }
