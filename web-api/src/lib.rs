@@ -32,6 +32,7 @@ pub mod gains;
 pub mod handle;
 pub mod history;
 pub mod lockstep;
+pub mod params_file;
 pub mod routes;
 pub mod runs;
 pub mod telemetry;
@@ -119,6 +120,7 @@ fn api_router() -> (axum::Router<routes::AppState>, utoipa::openapi::OpenApi) {
             routes::put_gains,
             routes::patch_gains
         ))
+        .routes(routes!(params_file::put_params_file))
         .routes(routes!(routes::get_trajectory, routes::put_trajectory))
         .routes(routes!(routes::start_trajectory))
         .routes(routes!(routes::arm))

@@ -46,7 +46,10 @@ pub fn json_number(x: f64) -> serde_json::Value {
 }
 
 /// The body bytes, or 413 / 400 as our JSON error.
-fn body_bytes(body: Result<Bytes, BytesRejection>, config: &ApiConfig) -> Result<Bytes, ApiError> {
+pub(crate) fn body_bytes(
+    body: Result<Bytes, BytesRejection>,
+    config: &ApiConfig,
+) -> Result<Bytes, ApiError> {
     body.map_err(|rej| {
         if rej.status() == StatusCode::PAYLOAD_TOO_LARGE {
             ApiError::PayloadTooLarge {
@@ -60,7 +63,7 @@ fn body_bytes(body: Result<Bytes, BytesRejection>, config: &ApiConfig) -> Result
 
 /// The media type of the request (lower case, without parameters), `None`
 /// when there is no Content-Type header.
-fn media_type(headers: &HeaderMap) -> Option<String> {
+pub(crate) fn media_type(headers: &HeaderMap) -> Option<String> {
     headers.get(header::CONTENT_TYPE).map(|v| {
         String::from_utf8_lossy(v.as_bytes())
             .split(';')
