@@ -245,13 +245,7 @@ pub fn run_envelope(args: &EnvelopeArgs) -> Result<(), CliError> {
         .map(|n| load_base(n))
         .collect::<Result<Vec<_>, _>>()?;
     let points = space::points(args.points, args.seed);
-    let jobs = args.jobs.unwrap_or_else(|| {
-        std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get)
-    });
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(jobs)
-        .build()
-        .map_err(|e| CliError::Run(format!("cannot start {jobs} worker threads: {e}")))?;
+    let (_, pool) = crate::sim::job_pool(args.jobs)?;
 
     // Feasibility and IDA-PBC's linear loop depend on the point and the scenario only.
     let feas: Vec<Vec<(Feasibility, LinearLoop)>> = bases

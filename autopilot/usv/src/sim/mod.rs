@@ -48,6 +48,19 @@ pub enum CliError {
     Run(String),
 }
 
+/// The worker pool of a batch command (`envelope`, `tune`): `jobs` threads,
+/// every core when not given; returns the count with the pool.
+pub fn job_pool(jobs: Option<usize>) -> Result<(usize, rayon::ThreadPool), CliError> {
+    let jobs = jobs.unwrap_or_else(|| {
+        std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get)
+    });
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(jobs)
+        .build()
+        .map_err(|e| CliError::Run(format!("cannot start {jobs} worker threads: {e}")))?;
+    Ok((jobs, pool))
+}
+
 impl CliError {
     /// Exit code: 2 for anything the user must fix in the command or files, 1 otherwise.
     pub fn exit_code(&self) -> u8 {

@@ -427,13 +427,7 @@ pub fn run_tune(args: &TuneArgs) -> Result<(), CliError> {
             args.out.display()
         )));
     }
-    let jobs = args.jobs.unwrap_or_else(|| {
-        std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get)
-    });
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(jobs)
-        .build()
-        .map_err(|e| CliError::Run(format!("cannot start {jobs} worker threads: {e}")))?;
+    let (jobs, pool) = crate::sim::job_pool(args.jobs)?;
     let bar = ProgressBar::new(args.generations as u64);
     bar.set_style(
         ProgressStyle::with_template(
