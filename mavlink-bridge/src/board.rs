@@ -662,18 +662,8 @@ impl FromStr for BoardAddress {
             reason,
         };
         if let Some(rest) = s.strip_prefix("serial:") {
-            let (path, baud) = rest.rsplit_once(':').ok_or_else(|| err("missing :BAUD"))?;
-            if path.is_empty() {
-                return Err(err("empty device path"));
-            }
-            let baud: u32 = baud.parse().map_err(|_| err("baud is not a number"))?;
-            if baud == 0 || baud > 12_000_000 {
-                return Err(err("baud must be in 1..=12000000"));
-            }
-            Ok(Self::Serial {
-                path: path.to_string(),
-                baud,
-            })
+            let (path, baud) = crate::link::parse_serial(rest).map_err(err)?;
+            Ok(Self::Serial { path, baud })
         } else if let Some(rest) = s.strip_prefix("udpin:") {
             rest.parse()
                 .map(Self::UdpIn)

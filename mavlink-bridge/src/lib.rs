@@ -4,8 +4,9 @@
 //! - [`codec`]: a frame decoder that resynchronises and counts what it drops
 //!   (CRC errors, unknown ids, truncated frames, garbage), MAVLink 1 and 2 in,
 //!   MAVLink 2 out.
-//! - [`link`]: endpoints `udpout:`, `udpin:`, `tcpin:`, `tcpout:`; `tcpin`
-//!   accepts any number of clients (the mavlink crate's accepts one).
+//! - [`link`]: endpoints `udpout:`, `udpin:`, `tcpin:`, `tcpout:`,
+//!   `serial:`; `tcpin` accepts any number of clients (the mavlink crate's
+//!   accepts one); a serial port is reopened whenever it vanishes.
 //! - [`signing`]: MAVLink 2 message signing (keys, signatures, replay
 //!   checks) for the ground-station links.
 //! - [`gcs`]: the protocol state machine ([`gcs::Service`], synchronous and
@@ -61,6 +62,17 @@ pub enum BridgeError {
         endpoint: String,
         /// The non-loopback address it binds or reaches.
         addr: String,
+    },
+    /// A serial ground-station link (not a pseudo-terminal) with no signing
+    /// key: a telemetry radio is an over-the-air link.
+    #[error(
+        "endpoint {endpoint}: refusing an unsigned ground-station link on serial device {path} (a telemetry radio is an over-the-air link: any radio on its frequency and net id could command the vehicle): set a MAVLink 2 signing key (a pseudo-terminal, /dev/pts/N, needs none)"
+    )]
+    UnsignedSerial {
+        /// The endpoint.
+        endpoint: String,
+        /// The device path.
+        path: String,
     },
     /// A socket could not be opened.
     #[error("endpoint {endpoint}: {source}")]

@@ -10,6 +10,11 @@
 //!   listener).
 //! - `tcpout:HOST:PORT`: connect, reconnecting with back-off (0.5 s doubling
 //!   to 8 s) while the server is away.
+//! - `serial:PATH:BAUD`: a serial port (a SiK/RFD900 telemetry radio, a USB
+//!   cable, a pseudo-terminal) as one peer. A port missing at start or
+//!   unplugged later is logged and reopened with back-off (50 ms doubling to
+//!   1 s), as the board link does; each reopening is a new peer (fresh
+//!   stream rates), the old one is reported gone.
 //!
 //! Each link decodes with its own [`FrameDecoder`] and sends
 //! [`LinkEvent`]s to the service task; outgoing bytes go through a
@@ -38,6 +43,28 @@ pub enum Endpoint {
     TcpIn(String),
     /// `tcpout:HOST:PORT`.
     TcpOut(String),
+    /// `serial:PATH:BAUD`.
+    Serial {
+        /// Device path (or a symlink to one, e.g. /dev/serial/by-id/...).
+        path: String,
+        /// Baud rate, 1..=12_000_000.
+        baud: u32,
+    },
+}
+
+/// Splits the `PATH:BAUD` of a `serial:PATH:BAUD` address (the board link's
+/// and the ground-station links' one syntax): a non-empty device path and a
+/// baud rate in 1..=12_000_000; the error says which part is wrong.
+pub fn parse_serial(rest: &str) -> Result<(String, u32), &'static str> {
+    let (path, baud) = rest.rsplit_once(':').ok_or("missing :BAUD")?;
+    if path.is_empty() {
+        return Err("empty device path");
+    }
+    let baud: u32 = baud.parse().map_err(|_| "baud is not a number")?;
+    if baud == 0 || baud > 12_000_000 {
+        return Err("baud must be in 1..=12000000");
+    }
+    Ok((path.to_string(), baud))
 }
 
 /// Default ground-station endpoints, as ArduPilot's SITL.
@@ -49,10 +76,14 @@ impl std::str::FromStr for Endpoint {
         let bad = |reason: &str| BridgeError::Endpoint {
             endpoint: s.to_string(),
             reason: format!(
-                "{reason}; expected udpout:HOST:PORT, udpin:HOST:PORT, tcpin:HOST:PORT or tcpout:HOST:PORT"
+                "{reason}; expected udpout:HOST:PORT, udpin:HOST:PORT, tcpin:HOST:PORT, tcpout:HOST:PORT or serial:PATH:BAUD"
             ),
         };
         let (kind, addr) = s.split_once(':').ok_or_else(|| bad("no ':'"))?;
+        if kind == "serial" {
+            let (path, baud) = parse_serial(addr).map_err(bad)?;
+            return Ok(Endpoint::Serial { path, baud });
+        }
         let (host, port) = addr.rsplit_once(':').ok_or_else(|| bad("no port"))?;
         if host.is_empty() {
             return Err(bad("empty host"));
@@ -77,29 +108,56 @@ impl std::fmt::Display for Endpoint {
             Endpoint::UdpIn(a) => write!(f, "udpin:{a}"),
             Endpoint::TcpIn(a) => write!(f, "tcpin:{a}"),
             Endpoint::TcpOut(a) => write!(f, "tcpout:{a}"),
+            Endpoint::Serial { path, baud } => write!(f, "serial:{path}:{baud}"),
         }
     }
 }
 
 impl Endpoint {
-    /// The HOST:PORT part.
+    /// The HOST:PORT part, or the device path of a serial endpoint.
     pub fn address(&self) -> &str {
         match self {
             Endpoint::UdpOut(a) | Endpoint::UdpIn(a) | Endpoint::TcpIn(a) | Endpoint::TcpOut(a) => {
                 a
             }
+            Endpoint::Serial { path, .. } => path,
         }
     }
+}
+
+/// True when `path` is (a symlink to) a Unix98 pseudo-terminal, /dev/pts/N:
+/// only processes on this machine can open its other side. A path that
+/// does not exist (yet) is judged by its name, a dangling symlink by its
+/// target's name.
+fn is_pseudo_terminal(path: &str) -> bool {
+    let p = std::path::Path::new(path);
+    let real = std::fs::canonicalize(p)
+        .or_else(|_| std::fs::read_link(p))
+        .unwrap_or_else(|_| p.to_path_buf());
+    real.starts_with("/dev/pts/") && real != std::path::Path::new("/dev/pts/ptmx")
 }
 
 /// Refuses an endpoint that could carry traffic from off this machine, for
 /// a server without a signing key: udpin/tcpin binding a non-loopback
 /// address (0.0.0.0 included), udpout/tcpout to a non-loopback host (a
-/// udpout socket then binds every interface and takes replies from anyone).
-/// The host is resolved (blocking, as at start-up); a name that does not
-/// resolve is left to [`open`] to report.
+/// udpout socket then binds every interface and takes replies from anyone),
+/// and a serial port that is not a pseudo-terminal: a telemetry radio is an
+/// over-the-air link (any radio on its frequency and net id can send to
+/// it), and the port cannot tell a radio from a cable, so every real serial
+/// device counts as off-machine; a pty (/dev/pts/N, after symlinks) is the
+/// loopback of serial links. The host is resolved (blocking, as at
+/// start-up); a name that does not resolve is left to [`open`] to report.
 pub fn refuse_unsigned_exposure(endpoint: &Endpoint) -> Result<(), BridgeError> {
     use std::net::ToSocketAddrs;
+    if let Endpoint::Serial { path, .. } = endpoint {
+        if is_pseudo_terminal(path) {
+            return Ok(());
+        }
+        return Err(BridgeError::UnsignedSerial {
+            endpoint: endpoint.to_string(),
+            path: path.clone(),
+        });
+    }
     let Ok(addrs) = endpoint.address().to_socket_addrs() else {
         return Ok(());
     };
@@ -253,10 +311,41 @@ fn io_err(endpoint: &Endpoint, source: std::io::Error) -> BridgeError {
     }
 }
 
+/// The local end of an opened endpoint.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum LocalEnd {
+    /// The socket address bound (udp/tcpin; useful with port 0), or the
+    /// target of a tcpout.
+    Socket(SocketAddr),
+    /// A serial port's device path (it may be absent and is then retried).
+    Serial(String),
+}
+
+impl std::fmt::Display for LocalEnd {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            LocalEnd::Socket(a) => write!(f, "{a}"),
+            LocalEnd::Serial(p) => write!(f, "{p}"),
+        }
+    }
+}
+
 /// Opens an endpoint and spawns its task(s). Returns the local address it
-/// bound (useful with port 0) for udp/tcpin, or the target for tcpout.
-pub async fn open(endpoint: &Endpoint, ctx: LinkCtx) -> Result<SocketAddr, BridgeError> {
+/// bound (useful with port 0) for udp/tcpin, the target for tcpout, the
+/// device path for a serial port. A serial port is not opened here: its task
+/// opens it and keeps retrying while it is missing, so a radio plugged in
+/// after start is picked up.
+pub async fn open(endpoint: &Endpoint, ctx: LinkCtx) -> Result<LocalEnd, BridgeError> {
+    if let Endpoint::Serial { path, baud } = endpoint {
+        tokio::spawn(serial_task(path.clone(), *baud, ctx));
+        return Ok(LocalEnd::Serial(path.clone()));
+    }
+    open_socket(endpoint, ctx).await.map(LocalEnd::Socket)
+}
+
+async fn open_socket(endpoint: &Endpoint, ctx: LinkCtx) -> Result<SocketAddr, BridgeError> {
     match endpoint {
+        Endpoint::Serial { .. } => unreachable!("serial endpoints are opened by open()"),
         Endpoint::UdpOut(addr) => {
             let target = tokio::net::lookup_host(addr)
                 .await
@@ -482,7 +571,25 @@ async fn udp_task(sock: Arc<UdpSocket>, fixed: Option<(SocketAddr, PeerId)>, ctx
 /// One TCP connection: a writer task and the read loop.
 async fn tcp_peer(stream: TcpStream, description: String, ctx: LinkCtx) {
     let _ = stream.set_nodelay(true);
-    let (mut rd, mut wr) = stream.into_split();
+    let (rd, wr) = stream.into_split();
+    if let Some(reason) = stream_peer(rd, wr, description.clone(), &ctx).await {
+        tracing::debug!("{description}: {reason}");
+    }
+}
+
+/// One byte-stream peer (a TCP connection, an open serial port): announces
+/// it, runs a writer task and the read loop, then reports it gone. Returns
+/// why it ended, or `None` when the service is gone.
+async fn stream_peer<R, W>(
+    mut rd: R,
+    mut wr: W,
+    description: String,
+    ctx: &LinkCtx,
+) -> Option<String>
+where
+    R: tokio::io::AsyncRead + Unpin,
+    W: tokio::io::AsyncWrite + Unpin + Send + 'static,
+{
     let (tx, mut rx) = mpsc::channel::<Vec<u8>>(1024);
     let peer = ctx.ids.next();
     if ctx
@@ -495,39 +602,91 @@ async fn tcp_peer(stream: TcpStream, description: String, ctx: LinkCtx) {
         .await
         .is_err()
     {
-        return;
+        return None;
     }
-    let writer = tokio::spawn(async move {
+    let mut writer = tokio::spawn(async move {
         while let Some(b) = rx.recv().await {
-            if wr.write_all(&b).await.is_err() {
-                break;
+            if let Err(e) = wr.write_all(&b).await {
+                return format!("write error: {e}");
             }
         }
+        "service stopped".to_string()
     });
     let mut dec = FrameDecoder::new();
     let mut buf = vec![0u8; 4096];
+    let reason = loop {
+        tokio::select! {
+            r = rd.read(&mut buf) => match r {
+                Ok(0) => break Some("end of file".to_string()),
+                Ok(n) => {
+                    dec.push(&buf[..n]);
+                    if !forward(&mut dec, peer, ctx).await {
+                        break None;
+                    }
+                }
+                Err(e) => {
+                    ctx.stats.add(&LinkStats {
+                        io_errors: 1,
+                        ..Default::default()
+                    });
+                    break Some(format!("read error: {e}"));
+                }
+            },
+            // A write error (a vanished device) ends the peer too.
+            w = &mut writer => break Some(w.unwrap_or_else(|e| format!("writer task failed: {e}"))),
+        }
+    };
+    writer.abort();
+    let _ = ctx.events.send(LinkEvent::Disconnected { peer }).await;
+    reason
+}
+
+/// First delay before reopening a serial port that is missing or vanished.
+const SERIAL_RETRY_MIN: Duration = Duration::from_millis(50);
+/// Longest delay between reopening attempts (a radio plugged back in is
+/// picked up within a second, as the board link's).
+const SERIAL_RETRY_MAX: Duration = Duration::from_secs(1);
+
+/// A serial port as one peer: opens it, serves it until it fails, reopens
+/// it with back-off, for the life of the server. Never ends on a device
+/// error: a missing port and an unplugged one are logged and retried.
+async fn serial_task(path: String, baud: u32, ctx: LinkCtx) {
+    use tokio_serial::SerialPortBuilderExt;
+    let name = format!("serial:{path}:{baud}");
+    let mut backoff = SERIAL_RETRY_MIN;
+    let mut failures: u64 = 0;
     loop {
-        match rd.read(&mut buf).await {
-            Ok(0) => break,
-            Ok(n) => {
-                dec.push(&buf[..n]);
-                if !forward(&mut dec, peer, &ctx).await {
-                    break;
+        match tokio_serial::new(&path, baud).open_native_async() {
+            Ok(port) => {
+                tracing::info!("ground-station link {name}: port open");
+                failures = 0;
+                backoff = SERIAL_RETRY_MIN;
+                let (rd, wr) = tokio::io::split(port);
+                match stream_peer(rd, wr, format!("ground-station link {name}"), &ctx).await {
+                    None => return,
+                    Some(reason) => tracing::warn!(
+                        "ground-station link {name} lost ({reason}); reopening the port"
+                    ),
                 }
             }
             Err(e) => {
-                tracing::debug!("tcp read: {e}");
-                let d = LinkStats {
-                    io_errors: 1,
-                    ..Default::default()
-                };
-                ctx.stats.add(&d);
-                break;
+                failures += 1;
+                // The first failure and then every 20th, so a missing radio
+                // does not fill the log.
+                if failures == 1 || failures.is_multiple_of(20) {
+                    tracing::warn!(
+                        "ground-station link {name}: cannot open {path}: {e}; retrying (at least every {} s, attempt {failures})",
+                        SERIAL_RETRY_MAX.as_secs_f64()
+                    );
+                }
             }
         }
+        if ctx.events.is_closed() {
+            return;
+        }
+        tokio::time::sleep(backoff).await;
+        backoff = (backoff * 2).min(SERIAL_RETRY_MAX);
     }
-    writer.abort();
-    let _ = ctx.events.send(LinkEvent::Disconnected { peer }).await;
 }
 
 #[cfg(test)]
@@ -557,7 +716,9 @@ mod tests {
             ids: Arc::new(PeerIds::default()),
         };
         let ep: Endpoint = "udpout:127.0.0.1:14550".parse().unwrap();
-        let local = open(&ep, ctx).await.expect("udpout opens");
+        let LocalEnd::Socket(local) = open(&ep, ctx).await.expect("udpout opens") else {
+            panic!("a udpout link has a socket");
+        };
         assert!(
             local.ip().is_loopback(),
             "a udpout link to 127.0.0.1 must not listen on every interface: bound {local}"
@@ -567,7 +728,12 @@ mod tests {
     #[test]
     fn bad_endpoints_name_the_problem() {
         for s in [
-            "serial:/dev/ttyUSB0:57600",
+            "serial:",
+            "serial:/dev/ttyUSB0",
+            "serial::57600",
+            "serial:/dev/x:abc",
+            "serial:/dev/x:0",
+            "serial:/dev/x:12000001",
             "udpout:127.0.0.1",
             "tcpin::5760",
             "udpin:h:99999",
@@ -600,6 +766,77 @@ mod tests {
             assert!(
                 e.contains(s) && e.contains(addr) && e.contains("signing key"),
                 "{e}"
+            );
+        }
+    }
+
+    #[test]
+    fn serial_endpoints_parse_and_name_what_is_wrong() {
+        let ep: Endpoint = "serial:/dev/ttyUSB0:57600".parse().unwrap();
+        assert_eq!(
+            ep,
+            Endpoint::Serial {
+                path: "/dev/ttyUSB0".into(),
+                baud: 57600
+            }
+        );
+        assert_eq!(ep.to_string(), "serial:/dev/ttyUSB0:57600");
+        assert_eq!(ep.address(), "/dev/ttyUSB0");
+        for (s, why) in [
+            ("serial:", "missing :BAUD"),
+            ("serial:/dev/ttyUSB0", "missing :BAUD"),
+            ("serial::57600", "empty device path"),
+            ("serial:/dev/x:abc", "baud is not a number"),
+            ("serial:/dev/x:0", "baud must be in 1..=12000000"),
+            ("serial:/dev/x:-1", "baud is not a number"),
+        ] {
+            let e = s.parse::<Endpoint>().unwrap_err().to_string();
+            assert!(
+                e.contains(s) && e.contains(why) && e.contains("serial:PATH:BAUD"),
+                "{s}: {e}"
+            );
+        }
+    }
+
+    #[test]
+    fn only_pseudo_terminal_serial_ports_pass_without_a_key() {
+        use std::os::fd::AsFd;
+        let radio: Endpoint = "serial:/dev/ttyUSB0:57600".parse().unwrap();
+        let e = refuse_unsigned_exposure(&radio).unwrap_err().to_string();
+        assert!(
+            e.contains("serial:/dev/ttyUSB0:57600")
+                && e.contains("over-the-air")
+                && e.contains("signing key"),
+            "{e}"
+        );
+        let pty = nix::pty::openpty(None, None).unwrap();
+        let slave = nix::unistd::ttyname(pty.slave.as_fd()).unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let link = dir.path().join("radio.tty");
+        std::os::unix::fs::symlink(&slave, &link).unwrap();
+        // A dangling symlink (a pty that is not there yet) is judged by its target.
+        let later = dir.path().join("later.tty");
+        std::os::unix::fs::symlink("/dev/pts/999999", &later).unwrap();
+        for p in [&slave, &link, &later] {
+            let ep: Endpoint = format!("serial:{}:57600", p.display()).parse().unwrap();
+            assert!(refuse_unsigned_exposure(&ep).is_ok(), "{ep}");
+        }
+        let file = dir.path().join("plain");
+        std::fs::write(&file, b"").unwrap();
+        let to_uart = dir.path().join("uart.tty");
+        std::os::unix::fs::symlink("/dev/ttyS0", &to_uart).unwrap();
+        for p in [
+            file.as_path(),
+            to_uart.as_path(),
+            std::path::Path::new("/dev/pts/ptmx"),
+        ] {
+            let ep: Endpoint = format!("serial:{}:57600", p.display()).parse().unwrap();
+            assert!(
+                matches!(
+                    refuse_unsigned_exposure(&ep),
+                    Err(BridgeError::UnsignedSerial { .. })
+                ),
+                "{ep}"
             );
         }
     }

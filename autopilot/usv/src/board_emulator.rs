@@ -396,15 +396,18 @@ impl EmulatorHandle {
 // ---------------------------------------------------------------------------
 // Links
 
-/// The master side of a pty, non-blocking under tokio.
-struct PtyLink {
+/// The master side of a pty, non-blocking under tokio; its slave is
+/// published as a symlink (the emulated board's USB adapter, and in tests
+/// the ground station's telemetry radio).
+pub(crate) struct PtyLink {
     master: AsyncFd<OwnedFd>,
     _slave: OwnedFd,
     link_path: PathBuf,
 }
 
 impl PtyLink {
-    fn open(link_path: &Path) -> io::Result<Self> {
+    /// A new pty whose slave appears at `link_path` (replacing what is there).
+    pub(crate) fn open(link_path: &Path) -> io::Result<Self> {
         use nix::fcntl::{FcntlArg, OFlag, fcntl};
         use nix::sys::termios::{SetArg, cfmakeraw, tcgetattr, tcsetattr};
         let pty = nix::pty::openpty(None, None).map_err(io::Error::from)?;
@@ -427,7 +430,7 @@ impl PtyLink {
         let _ = std::fs::remove_file(&tmp);
         std::os::unix::fs::symlink(&slave_name, &tmp)?;
         std::fs::rename(&tmp, link_path)?;
-        tracing::info!(slave = %slave_name.display(), link = %link_path.display(), "board emulator: pty plugged in");
+        tracing::info!(slave = %slave_name.display(), link = %link_path.display(), "pty plugged in");
         // SAFETY: the AsyncFd takes ownership of the OwnedFd, so the
         // descriptor stays open and the same for the AsyncFd's lifetime.
         let master = unsafe { AsyncFd::register(pty.master) }
@@ -439,7 +442,8 @@ impl PtyLink {
         })
     }
 
-    async fn read(&self, buf: &mut [u8]) -> io::Result<usize> {
+    /// Reads what the slave's user wrote.
+    pub(crate) async fn read(&self, buf: &mut [u8]) -> io::Result<usize> {
         loop {
             let mut g = self.master.readable().await?;
             match g
@@ -453,7 +457,7 @@ impl PtyLink {
 
     /// Writes everything or fails; a full buffer (nobody reading) waits at
     /// most 5 ms and then drops the rest, like a UART with no listener.
-    async fn write_all(&self, mut data: &[u8]) -> io::Result<()> {
+    pub(crate) async fn write_all(&self, mut data: &[u8]) -> io::Result<()> {
         let deadline = Instant::now() + Duration::from_millis(5);
         while !data.is_empty() {
             let ready = tokio::time::timeout_at(deadline, self.master.writable()).await;

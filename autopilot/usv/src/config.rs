@@ -13,7 +13,7 @@
 //! WP_SPEED = 1.2
 //!
 //! [links]
-//! gcs = ["udpout:127.0.0.1:14550", "tcpin:127.0.0.1:5760"]
+//! gcs = ["udpout:127.0.0.1:14550", "tcpin:127.0.0.1:5760"]  # also "serial:/dev/ttyUSB0:57600"
 //! http = "127.0.0.1:8080"    # or "off"
 //! signing_key = "/etc/usv/mavlink-passphrase"  # MAVLink 2 signing (as --signing-key FILE)
 //! board = "serial:/dev/ttyUSB0:921600"   # usv run only

@@ -9,7 +9,6 @@
 //! vehicle time at any `--speedup` (a wall-clock tick capped every stream
 //! at 100 / speedup Hz of vehicle time).
 
-use std::net::SocketAddr;
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -87,9 +86,10 @@ impl GcsTlogServer {
         })
     }
 
-    /// Local address of each endpoint, in the order given.
-    pub fn local_addrs(&self) -> &[SocketAddr] {
-        self.server.local_addrs()
+    /// The local end of every endpoint, in the order given (socket address
+    /// or serial device path).
+    pub fn local_ends(&self) -> &[mavlink_bridge::link::LocalEnd] {
+        self.server.local_ends()
     }
 
     /// The ground-station link counts, for the dashboard.

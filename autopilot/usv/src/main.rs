@@ -65,7 +65,7 @@ pub struct SitlArgs {
     /// Simulated seconds per wall-clock second (1 = real time).
     #[arg(long, default_value_t = 1.0)]
     pub speedup: f64,
-    /// Ground-station endpoint, repeatable: udpout:HOST:PORT, udpin:HOST:PORT, tcpin:HOST:PORT, tcpout:HOST:PORT.
+    /// Ground-station endpoint, repeatable: udpout:HOST:PORT, udpin:HOST:PORT, tcpin:HOST:PORT, tcpout:HOST:PORT, serial:PATH:BAUD (a telemetry radio; needs --signing-key unless PATH is a pseudo-terminal).
     #[arg(long = "gcs")]
     pub gcs: Vec<String>,
     /// Address of the REST API and dashboard, or `off` [default: the config
@@ -84,7 +84,7 @@ pub struct SitlArgs {
     /// Configuration file (TOML): vessel, gains, links.
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// MAVLink 2 signing on every ground-station link: FILE holds a passphrase, the key is its SHA-256 (MAVProxy's `signing setup PASSPHRASE`). Needed for a non-loopback --gcs.
+    /// MAVLink 2 signing on every ground-station link: FILE holds a passphrase, the key is its SHA-256 (MAVProxy's `signing setup PASSPHRASE`). Needed for a non-loopback --gcs and for a serial one that is not a pseudo-terminal.
     #[arg(long = "signing-key", value_name = "FILE")]
     pub signing_key: Option<PathBuf>,
     /// Parameter file (MAVProxy `NAME VALUE` or QGroundControl `.params`)

@@ -15,7 +15,9 @@
 //! gives a key expects an unsigned ARM to be refused everywhere). Without
 //! one, only loopback endpoints may be opened: a non-loopback one is refused
 //! at start (exit 2), as the REST API refuses a non-loopback bind without a
-//! token.
+//! token. A serial port counts as non-loopback (a telemetry radio is an
+//! over-the-air link, and a port cannot tell a radio from a cable), except a
+//! pseudo-terminal (/dev/pts/N), which only this machine can reach.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -165,23 +167,36 @@ pub fn resolve(
     }))
 }
 
-/// Refuses, with what to do, the first endpoint that is not loopback when
-/// there is no signing key (exit 2).
+/// Parses every endpoint (a bad one is a usage error, key or not, before
+/// anything starts) and refuses, with what to do, the first one that is
+/// not loopback (for a serial port: not a pseudo-terminal) when there is no
+/// signing key (exit 2).
 pub fn refuse_unsigned(endpoints: &[String], key: Option<&SigningKey>) -> Result<(), CliError> {
+    let eps = endpoints
+        .iter()
+        .map(|s| {
+            s.parse::<Endpoint>()
+                .map_err(|e| CliError::Usage(format!("--gcs: {e}")))
+        })
+        .collect::<Result<Vec<_>, _>>()?;
     if key.is_some() {
         return Ok(());
     }
-    for s in endpoints {
-        let ep: Endpoint = s
-            .parse()
-            .map_err(|e| CliError::Usage(format!("--gcs: {e}")))?;
-        mavlink_bridge::link::refuse_unsigned_exposure(&ep).map_err(|e| match e {
+    const HOW: &str = "give --signing-key FILE (a file holding a passphrase; the ground station uses \
+                       the same one, e.g. MAVProxy `signing setup PASSPHRASE`), or set [links] signing_key in --config";
+    for ep in &eps {
+        mavlink_bridge::link::refuse_unsigned_exposure(ep).map_err(|e| match e {
             mavlink_bridge::BridgeError::Unsigned { endpoint, addr } => CliError::Usage(format!(
                 "--gcs {endpoint}: refusing an unsigned ground-station link on non-loopback address {addr} \
-                 (anyone on the network could command the vehicle): give --signing-key FILE (a file holding \
-                 a passphrase; the ground station uses the same one, e.g. MAVProxy `signing setup PASSPHRASE`), \
-                 or set [links] signing_key in --config, or use 127.0.0.1"
+                 (anyone on the network could command the vehicle): {HOW}, or use 127.0.0.1"
             )),
+            mavlink_bridge::BridgeError::UnsignedSerial { endpoint, path } => {
+                CliError::Usage(format!(
+                    "--gcs {endpoint}: refusing an unsigned ground-station link on serial device {path} \
+                     (a telemetry radio is an over-the-air link: any radio on its frequency and net id could \
+                     command the vehicle): {HOW}; only a pseudo-terminal (/dev/pts/N) needs no key"
+                ))
+            }
             other => CliError::Usage(format!("--gcs: {other}")),
         })?;
     }

@@ -17,7 +17,7 @@ use tokio::task::JoinHandle;
 use super::{COMPONENT_ID, Dest, Out, Payload, Service, ServiceConfig, ServiceStats};
 use crate::BridgeError;
 use crate::codec::{LinkStats, RawFrame, encode_v2, encode_v2_raw};
-use crate::link::{self, Endpoint, LinkCtx, LinkEvent, PeerIds, PeerTx, SharedStats};
+use crate::link::{self, Endpoint, LinkCtx, LinkEvent, LocalEnd, PeerIds, PeerTx, SharedStats};
 use crate::signing::{self, Refusal, SecretKey, Signer};
 
 /// The vehicle clock: seconds, monotonic. The same clock the control loop
@@ -68,6 +68,7 @@ const DROP_LOG_EVERY: Duration = Duration::from_secs(10);
 /// per tick, i.e. 100 / speedup Hz of simulated time.
 pub struct GcsServer {
     task: JoinHandle<()>,
+    local_ends: Vec<LocalEnd>,
     local_addrs: Vec<SocketAddr>,
     link_stats: Arc<SharedStats>,
     service_stats: Arc<std::sync::Mutex<ServiceStats>>,
@@ -120,7 +121,7 @@ impl LinkWatch {
 impl std::fmt::Debug for GcsServer {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("GcsServer")
-            .field("local_addrs", &self.local_addrs)
+            .field("local_ends", &self.local_ends)
             .finish()
     }
 }
@@ -192,11 +193,14 @@ impl std::fmt::Debug for GcsConfig {
 }
 
 impl GcsServer {
-    /// Opens every endpoint (string form, e.g. `udpout:127.0.0.1:14550`) and
-    /// starts the service task on the current tokio runtime. Fails if an
-    /// endpoint does not parse, if one is not loopback while no signing key
-    /// is given ([`BridgeError::Unsigned`]), or if a socket cannot be bound;
-    /// once running, receive errors are counted and never stop it.
+    /// Opens every endpoint (string form, e.g. `udpout:127.0.0.1:14550`,
+    /// `serial:/dev/ttyUSB0:57600`) and starts the service task on the
+    /// current tokio runtime. Fails if an endpoint does not parse, if one is
+    /// not loopback (for serial: not a pseudo-terminal) while no signing key
+    /// is given ([`BridgeError::Unsigned`], [`BridgeError::UnsignedSerial`]),
+    /// or if a socket cannot be bound; a serial port that cannot be opened is
+    /// logged and retried, never an error. Once running, receive errors are
+    /// counted and never stop it.
     pub async fn spawn(
         endpoints: &[String],
         vehicle: VehicleHandle,
@@ -218,14 +222,19 @@ impl GcsServer {
             stats: link_stats.clone(),
             ids: Arc::new(PeerIds::default()),
         };
-        let mut local_addrs = Vec::new();
+        let mut local_ends = Vec::new();
         for ep in &eps {
-            local_addrs.push(link::open(ep, ctx.clone()).await?);
-            tracing::info!(
-                "ground-station link {ep} on {}",
-                local_addrs.last().expect("pushed")
-            );
+            let end = link::open(ep, ctx.clone()).await?;
+            tracing::info!("ground-station link {ep} on {end}");
+            local_ends.push(end);
         }
+        let local_addrs = local_ends
+            .iter()
+            .filter_map(|e| match e {
+                LocalEnd::Socket(a) => Some(*a),
+                LocalEnd::Serial(_) => None,
+            })
+            .collect();
         drop(ctx);
         let tick = config.tick.max(Duration::from_millis(1));
         let (clock, ticker): (Clock, Ticker) = match (config.clock, config.sleep_until) {
@@ -283,6 +292,7 @@ impl GcsServer {
         ));
         Ok(GcsServer {
             task,
+            local_ends,
             local_addrs,
             link_stats,
             service_stats,
@@ -290,10 +300,18 @@ impl GcsServer {
         })
     }
 
-    /// Local address of each endpoint, in the order given (the bound address
-    /// for udpin/tcpin, the local socket for udpout, the target for tcpout).
+    /// Local address of each socket endpoint, in the order given (the bound
+    /// address for udpin/tcpin, the local socket for udpout, the target for
+    /// tcpout); serial endpoints have none and are left out (see
+    /// [`GcsServer::local_ends`]).
     pub fn local_addrs(&self) -> &[SocketAddr] {
         &self.local_addrs
+    }
+
+    /// The local end of every endpoint, in the order given: a socket
+    /// address as in [`GcsServer::local_addrs`], or a serial device path.
+    pub fn local_ends(&self) -> &[LocalEnd] {
+        &self.local_ends
     }
 
     /// Framing counters of all links.

@@ -831,7 +831,7 @@ async fn sitl_main(args: &SitlArgs, realtime: Arc<Realtime>) -> Result<(), CliEr
         session.rate_hz,
         lockstep
     );
-    for (ep, a) in gcs.iter().zip(session.gcs.local_addrs()) {
+    for (ep, a) in gcs.iter().zip(session.gcs.local_ends()) {
         println!("usv sitl: ground station {ep} (local {a})");
     }
     print_signing("usv sitl", signing.as_ref());
@@ -918,7 +918,7 @@ async fn run_main(args: &RunArgs, realtime: Arc<Realtime>) -> Result<(), CliErro
     )
     .await?;
     let saver = spawn_param_saver(vehicle.clone(), param_path.clone(), params_now);
-    for (ep, a) in eps.iter().zip(gcs.local_addrs()) {
+    for (ep, a) in eps.iter().zip(gcs.local_ends()) {
         println!("usv run: ground station {ep} (local {a})");
     }
     print_signing("usv run", signing.as_ref());
@@ -970,7 +970,9 @@ fn print_signing(who: &str, signing: Option<&SigningKey>) {
             "{who}: MAVLink 2 signing on every ground-station link ({}); unsigned frames are dropped",
             k.source
         ),
-        None => println!("{who}: MAVLink 2 signing off (loopback ground-station links only)"),
+        None => println!(
+            "{who}: MAVLink 2 signing off (loopback and pseudo-terminal ground-station links only)"
+        ),
     }
 }
 
@@ -1157,3 +1159,5 @@ mod tests {
 
 #[cfg(test)]
 mod link_tests;
+#[cfg(test)]
+mod serial_gcs_tests;
