@@ -604,13 +604,15 @@ where
     {
         return None;
     }
+    // Ends with the write error, or with None when the service dropped
+    // its sender (the server stopped).
     let mut writer = tokio::spawn(async move {
         while let Some(b) = rx.recv().await {
             if let Err(e) = wr.write_all(&b).await {
-                return format!("write error: {e}");
+                return Some(format!("write error: {e}"));
             }
         }
-        "service stopped".to_string()
+        None
     });
     let mut dec = FrameDecoder::new();
     let mut buf = vec![0u8; 4096];
@@ -633,7 +635,7 @@ where
                 }
             },
             // A write error (a vanished device) ends the peer too.
-            w = &mut writer => break Some(w.unwrap_or_else(|e| format!("writer task failed: {e}"))),
+            w = &mut writer => break w.unwrap_or_else(|e| Some(format!("writer task failed: {e}"))),
         }
     };
     writer.abort();
