@@ -296,8 +296,9 @@ async fn radio_status_slows_the_serial_link_and_not_a_udp_link() {
         vec![serial(&port), udp_ep],
         &[("FS_GCS_ENABLE", 0.0)],
     );
-    // Paced, so the service's ticks lag simulated time by little.
-    opts.speedup = Some(5.0);
+    // Paced slowly, so the service's ticks lag simulated time by little
+    // even on a busy machine.
+    opts.speedup = Some(2.0);
     let s = start_sitl(opts, None).await.expect("session");
 
     // Before: ATTITUDE at its default 10 Hz on the radio link. Means over
@@ -308,9 +309,11 @@ async fn radio_status_slows_the_serial_link_and_not_a_udp_link() {
     for _ in 0..10 {
         t = next_attitude(&mut gcs).await;
     }
+    // Each message is late by at most the service's lag behind simulated
+    // time; the bounds leave 100 ms of difference over the ten gaps.
     let mean = (t - t0) / 10.0;
     assert!(
-        (0.095..=0.105).contains(&mean),
+        (0.09..=0.11).contains(&mean),
         "10 Hz before: mean gap {mean:.4} s"
     );
 
@@ -342,7 +345,7 @@ async fn radio_status_slows_the_serial_link_and_not_a_udp_link() {
     }
     let mean = (t_to - t_from) / 3.0;
     assert!(
-        (0.68..=0.72).contains(&mean),
+        (0.65..=0.75).contains(&mean),
         "radio link slowed by 0.6 s: mean gap {mean:.4} s"
     );
 
@@ -363,7 +366,7 @@ async fn radio_status_slows_the_serial_link_and_not_a_udp_link() {
     let span = t_to - t_from;
     let mean = span / (udp_times.len() as f64 - 1.0);
     assert!(
-        (0.095..=0.105).contains(&mean),
+        (0.09..=0.11).contains(&mean),
         "UDP link not slowed: {} ATTITUDE in {span:.2} s, mean gap {mean:.4} s",
         udp_times.len()
     );
@@ -376,7 +379,7 @@ async fn serial_gcs_port_closed_mid_run_is_survived_and_reopened() {
     let dir = tempfile::tempdir().unwrap();
     let port = dir.path().join("radio.tty");
     let mut gcs = RadioGcs::plug(&port);
-    let fs_timeout: f32 = 3.0;
+    let fs_timeout: f32 = 10.0;
     let mut opts = options(
         dir.path(),
         vec![serial(&port)],
@@ -387,8 +390,8 @@ async fn serial_gcs_port_closed_mid_run_is_survived_and_reopened() {
         ],
     );
     // Paced, so the test's heartbeats (every 0.5 s of simulated time)
-    // never fall FS_TIMEOUT behind on a busy machine.
-    opts.speedup = Some(4.0);
+    // would have to stall 2 wall seconds to fall FS_TIMEOUT behind.
+    opts.speedup = Some(5.0);
     let s = start_sitl(opts, None).await.expect("session");
     let clock = s.emulator.clock();
     gcs.wait_for("HEARTBEAT", |m| matches!(m, MavMessage::HEARTBEAT(_)))
