@@ -953,14 +953,19 @@ async fn low_battery_under_way_triggers_rtl_after_the_timer() {
         }
     });
     let s = start_sitl(opts, Some(hook)).await.expect("session");
-    wait_vehicle(&s, "battery below BATT_LOW_VOLT", 40.0, |v| {
-        v.telemetry()
-            .observation
-            .battery
-            .is_some_and(|b| b.voltage_v < 23.5)
+    // Wait on the probe itself: the vehicle holds the low observation one
+    // tick before the next hook call records it, so a poll of the vehicle
+    // alone can run in between.
+    let seen = first_low.clone();
+    wait_vehicle(&s, "battery below BATT_LOW_VOLT", 40.0, |_| {
+        seen.lock().is_ok_and(|f| f.is_some())
     })
     .await;
-    let low_at = first_low.lock().unwrap().expect("seen by the probe");
+    let low_at = first_low
+        .lock()
+        .ok()
+        .and_then(|f| *f)
+        .expect("seen by the probe");
     assert!(
         low_at > 2.0,
         "armed and under way first (low at {low_at:.2} s)"
