@@ -67,6 +67,17 @@ pub struct EnvelopeArgs {
     /// Exit 1 when a floor fails at a feasible point.
     #[arg(long)]
     pub check: bool,
+    /// Parameter file (MAVLink names, as `usv sim --params`) applied to every
+    /// scenario before `--set` and before the box's values: gains to try
+    /// over the whole box (e.g. `usv tune`'s `tuned.parm`).
+    #[arg(long)]
+    pub params: Option<PathBuf>,
+    /// Override a scenario key for every point, as `usv sim --set`, e.g.
+    /// `--set pipeline.model.thruster_tau_s=0.2`. The box's own dimensions
+    /// (truth masses, dampings, lag, thrust, current, rate, start, dropout)
+    /// are applied after and win.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
 }
 
 /// How one run ended.
@@ -171,8 +182,8 @@ struct Base {
     reference_start_m: [f64; 2],
 }
 
-fn load_base(name: &str) -> Result<Base, CliError> {
-    let scenario = Scenario::load(name, &[])?;
+fn load_base(name: &str, params: Option<&Path>, sets: &[String]) -> Result<Base, CliError> {
+    let scenario = Scenario::load_with_params(name, params, sets)?;
     let limits = Limits::ceiling_of(&scenario.pipeline.model);
     let reference = scenario
         .reference_spec()?
@@ -242,7 +253,7 @@ pub fn run_envelope(args: &EnvelopeArgs) -> Result<(), CliError> {
     }
     let bases = names
         .iter()
-        .map(|n| load_base(n))
+        .map(|n| load_base(n, args.params.as_deref(), &args.set))
         .collect::<Result<Vec<_>, _>>()?;
     let points = space::points(args.points, args.seed);
     let (_, pool) = crate::sim::job_pool(args.jobs)?;
