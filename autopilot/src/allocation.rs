@@ -195,6 +195,39 @@ impl Allocator {
     }
 }
 
+/// Command per side that leads the first-order thruster model: the
+/// allocated thrust `target_n` plus `k` times the step that would bring the
+/// modelled thrust from `applied_n` (its value now) to the target in one
+/// period `dt_s` of a command held: c = F* + k (F* - F) e / (1 - e),
+/// e = exp(-dt / T). k = 1 inverts the model (deadbeat), k = 0 sends the
+/// target; in between the thrust reaches the target as a lag of roughly
+/// (1 - k) T. Clamped to [-`rev_max_n`, `fwd_max_n`]. T = 0, a bad dt or a
+/// non-finite input leave the target unchanged.
+pub fn lag_lead(
+    target_n: (f64, f64),
+    applied_n: (f64, f64),
+    time_constant_s: f64,
+    dt_s: f64,
+    k: f64,
+    (rev_max_n, fwd_max_n): (f64, f64),
+) -> (f64, f64) {
+    if !(k > 0.0 && time_constant_s > 0.0 && dt_s > 0.0 && dt_s.is_finite()) {
+        return target_n;
+    }
+    let x = dt_s / time_constant_s;
+    // e / (1 - e) = 1 / (e^x - 1).
+    let gain = k / x.exp_m1();
+    let lead = |t: f64, f: f64| {
+        let c = t + gain * (t - f);
+        if c.is_finite() {
+            c.clamp(-rev_max_n, fwd_max_n)
+        } else {
+            t
+        }
+    };
+    (lead(target_n.0, applied_n.0), lead(target_n.1, applied_n.1))
+}
+
 /// Thrust per side (left, right), N, over one interval of [`ThrusterLag`].
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct LagInterval {
@@ -317,6 +350,62 @@ impl ThrusterLag {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn full_lag_lead_brings_the_modelled_thrust_to_the_target_in_one_period() {
+        // k = 1 inverts the first-order model: after one held period the
+        // model's thrust is the target, at 50 Hz (dt / T = 0.2) and at 5 Hz
+        // (dt / T = 2), while the plain command gets only 1 - e^{-dt/T} of the way.
+        for dt in [0.02, 0.2] {
+            let mut lag = ThrusterLag::with_time_constant(0.1);
+            lag.set_applied((10.0, -5.0));
+            let target = (40.0, 20.0);
+            let c = lag_lead(target, lag.applied(), 0.1, dt, 1.0, (1e9, 1e9));
+            let end = lag.advance_interval(c, dt).end_n;
+            assert!(
+                (end.0 - 40.0).abs() < 1e-9 && (end.1 - 20.0).abs() < 1e-9,
+                "{dt}: {end:?}"
+            );
+            let mut plain = ThrusterLag::with_time_constant(0.1);
+            plain.set_applied((10.0, -5.0));
+            let end = plain.advance_interval(target, dt).end_n;
+            assert!(
+                (end.0 - 40.0).abs() > 1.0,
+                "{dt}: the plain command {end:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn lag_lead_is_clamped_and_off_at_zero_share_ideal_thrusters_or_bad_input() {
+        let limits = (60.0, 120.0);
+        // A large step at 50 Hz asks ~5x the step: clamped to the limits.
+        let c = lag_lead((100.0, -50.0), (0.0, 0.0), 0.1, 0.02, 1.0, limits);
+        assert_eq!(c, (120.0, -60.0));
+        // Half the share leads by about half as much.
+        let half = lag_lead((20.0, 0.0), (10.0, 0.0), 0.1, 0.02, 0.5, limits).0;
+        let full = lag_lead((20.0, 0.0), (10.0, 0.0), 0.1, 0.02, 1.0, limits).0;
+        assert!(
+            (half - 20.0 - 0.5 * (full - 20.0)).abs() < 1e-9,
+            "{half} {full}"
+        );
+        for (t, dt, k) in [
+            (0.1, 0.02, 0.0),
+            (0.0, 0.02, 1.0),
+            (0.1, 0.0, 1.0),
+            (0.1, f64::NAN, 1.0),
+        ] {
+            assert_eq!(
+                lag_lead((20.0, 5.0), (0.0, 0.0), t, dt, k, limits),
+                (20.0, 5.0)
+            );
+        }
+        assert_eq!(
+            lag_lead((20.0, 5.0), (f64::NAN, 0.0), 0.1, 0.02, 1.0, limits).0,
+            20.0,
+            "a non-finite model state sends the target"
+        );
+    }
 
     fn boat() -> VesselParams {
         VesselParams::default()

@@ -13,6 +13,7 @@
 //! arming_check = 1                # ARMING_CHECK
 //! sysid_thismav = 1               # SYSID_THISMAV
 //! alloc_surge_min = 0.2           # ALLOC_SURGE_MIN
+//! alloc_lag_comp = 1.0            # ALLOC_LAG_COMP
 //! [ida_pbc]                       # IDA_*: kd1, kd2, s22_u, s22_r, delta_m, cg_comp, cg_comp_min_speed_m_s, cg_comp_sideslip,
 //!                                 #   cg_comp_yaw_frac, cg_comp_heading_bw_rad_s, zeta_sat_m
 //! [observer]                      # OBS_*: enable, alpha_u, alpha_v, alpha_r, current_gain_per_s
@@ -355,6 +356,11 @@ pub struct Params {
     /// ALLOC_SURGE_MIN: share of each thruster's forward limit kept for
     /// surge when forward surge is asked, [0, 0.9] (see [`crate::allocation`]).
     pub alloc_surge_min: f64,
+    /// ALLOC_LAG_COMP: share of the thruster model's lag the command leads
+    /// by, [0, 1] (see [`crate::allocation::lag_lead`]): 0 sends the
+    /// allocated thrust, 1 the command that brings the modelled thrust to it
+    /// in one period.
+    pub alloc_lag_comp: f64,
     /// IDA-PBC gains (IDA_*).
     pub ida_pbc: IdaPbcGains,
     /// Disturbance observer (OBS_*).
@@ -381,6 +387,7 @@ impl Default for Params {
             arming_check: 1,
             sysid_thismav: 1,
             alloc_surge_min: 0.2,
+            alloc_lag_comp: 1.0,
             ida_pbc: IdaPbcGains::default(),
             observer: ObserverParams::default(),
             los_pid: LosPidGains::default(),
@@ -589,6 +596,16 @@ static TABLE: &[Entry] = &[
         0.2,
         "Share of the forward thrust per side kept for surge at full yaw",
         |p| p.alloc_surge_min
+    ),
+    float!(
+        "ALLOC_LAG_COMP",
+        "alloc_lag_comp",
+        "",
+        0.0,
+        1.0,
+        1.0,
+        "Share of the thruster model's lag the command leads by (0 off, 1 one-period inversion)",
+        |p| p.alloc_lag_comp
     ),
     float!(
         "IDA_KD1",
@@ -1345,6 +1362,7 @@ impl Params {
             // The estimator feeds the loop the bias-corrected, unfiltered rate.
             rate_filter_s: 0.0,
             truth: None,
+            lag_comp: self.alloc_lag_comp,
         }
     }
 

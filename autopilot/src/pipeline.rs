@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use crate::VesselState;
-use crate::allocation::{Allocator, ThrusterLag};
+use crate::allocation::{Allocator, ThrusterLag, lag_lead};
 use crate::control::ida_pbc::IdaPbcController;
 use crate::control::los_pid::LosPidController;
 use crate::control::{ControlError, ControlInput, ControlOutput, Controller, ControllerKind};
@@ -287,10 +287,19 @@ impl Pipeline {
         );
         match self.allocator.allocate(control.tau_u_n, control.tau_r_n_m) {
             Ok(a) => {
-                self.held_command_n = (a.left_n, a.right_n);
+                let m = &self.config.model;
+                let (left_n, right_n) = lag_lead(
+                    (a.left_n, a.right_n),
+                    self.lag.applied(),
+                    self.lag.time_constant_s(),
+                    dt_s,
+                    self.config.params.alloc_lag_comp,
+                    (m.thrust_rev_max_n, m.thrust_fwd_max_n),
+                );
+                self.held_command_n = (left_n, right_n);
                 TickOutput {
-                    left_n: a.left_n,
-                    right_n: a.right_n,
+                    left_n,
+                    right_n,
                     state,
                     control,
                     disturbance_n,

@@ -51,7 +51,7 @@ use nalgebra::{DMatrix, DVector, Vector2, Vector3};
 
 use super::{ControlInput, IdaPbcController, IdaPbcGains};
 use crate::VesselState;
-use crate::allocation::{LagInterval, ThrusterLag};
+use crate::allocation::{LagInterval, ThrusterLag, lag_lead};
 use crate::guidance::RefSample;
 use crate::model::VesselParams;
 use crate::observer::{AppliedThrust, DisturbanceObserver, ObserverSnapshot};
@@ -81,6 +81,9 @@ pub struct LoopSpec {
     /// The boat the loop really flies, when it is not the nominal model
     /// (robustness analysis over the envelope's box); None: the nominal model.
     pub truth: Option<TruthPlant>,
+    /// ALLOC_LAG_COMP: the command's lead over the thruster model
+    /// ([`crate::allocation::lag_lead`]), [0, 1].
+    pub lag_comp: f64,
 }
 
 /// A plant that differs from the controller's model: the law, the observer
@@ -286,8 +289,15 @@ impl Loop<'_> {
             .compute(&input)
             .map_or((f64::NAN, f64::NAN), |t| (t.tau_u_n, t.tau_r_n_m));
         let b = m.thruster_spacing_m;
-        let cmd = (0.5 * tau_u + tau_r / b, 0.5 * tau_u - tau_r / b);
         let f_model = interval.end_n;
+        let cmd = lag_lead(
+            (0.5 * tau_u + tau_r / b, 0.5 * tau_u - tau_r / b),
+            f_model,
+            m.thruster_tau_s,
+            ts,
+            self.spec.lag_comp,
+            (f64::INFINITY, f64::INFINITY),
+        );
         let f_end = if self.spec.truth.is_some() {
             thrust_at(ts)
         } else {
@@ -405,6 +415,7 @@ mod tests {
             loop_rate_hz,
             rate_filter_s: 0.0,
             truth: None,
+            lag_comp: 0.0,
         }
     }
 

@@ -148,6 +148,7 @@ pub fn analyse(s: &Scenario, reference: &dyn Reference) -> LinearLoop {
         loop_rate_hz: p.loop_rate_hz,
         rate_filter_s: 0.0,
         truth: Some(truth.clone()),
+        lag_comp: p.alloc_lag_comp,
     };
     let r = radius_at(&spec, &speeds);
     LinearLoop {
