@@ -306,6 +306,12 @@ pub struct NavParams {
     /// limit for a straight run (at most 5 s) until the speed-up aligns
     /// the heading; 0 = no run (motors neutral until aligned), [0, 0.5].
     pub align_thrust_frac: f64,
+    /// NAV_PREDICT: the controller is fed the state (and the reference)
+    /// predicted this share of a control period ahead on the nominal model
+    /// with the thrust and disturbance now, so the held command is computed
+    /// for the middle of its hold (0.5) rather than its start (0), [0, 1].
+    #[serde(default)]
+    pub predict_share: f64,
 }
 
 impl Default for NavParams {
@@ -313,6 +319,7 @@ impl Default for NavParams {
         Self {
             dr_max_std_m: 0.5,
             align_thrust_frac: 0.3,
+            predict_share: 0.0,
         }
     }
 }
@@ -1060,6 +1067,16 @@ static TABLE: &[Entry] = &[
         |p| p.nav.dr_max_std_m
     ),
     float!(
+        "NAV_PREDICT",
+        "nav.predict_share",
+        "",
+        0.0,
+        1.0,
+        0.0,
+        "Share of a control period the state and reference are predicted ahead for the law",
+        |p| p.nav.predict_share
+    ),
+    float!(
         "NAV_ALIGN_THR",
         "nav.align_thrust_frac",
         "",
@@ -1363,6 +1380,7 @@ impl Params {
             rate_filter_s: 0.0,
             truth: None,
             lag_comp: self.alloc_lag_comp,
+            predict_share: self.nav.predict_share,
         }
     }
 

@@ -277,6 +277,15 @@ impl Pipeline {
         let (Some(s), Some(reference)) = (state, reference) else {
             return self.neutral(state, disturbance_n, applied_n);
         };
+        let h = self.config.params.nav.predict_share * dt_s;
+        let (s, reference) = if h > 0.0 && h.is_finite() {
+            (
+                predict_state(&self.config.model, &s, applied_n, &disturbance_n, h),
+                predict_reference(&reference, h),
+            )
+        } else {
+            (s, reference)
+        };
         let control = self.controller.step(
             &ControlInput {
                 state: s,
@@ -425,6 +434,56 @@ impl Pipeline {
     }
 }
 
+/// The state `h_s` ahead on the nominal model (eq. 6) with the thrust
+/// (left, right) and the disturbance estimate held, midpoint rule
+/// (NAV_PREDICT).
+pub fn predict_state(
+    model: &VesselParams,
+    s: &VesselState,
+    thrust_n: (f64, f64),
+    disturbance_n: &Vector3<f64>,
+    h_s: f64,
+) -> VesselState {
+    let tau = model.thrust_to_tau(thrust_n.0, thrust_n.1) + disturbance_n;
+    let rate = |st: &VesselState| {
+        let nu = st.nu();
+        let acc = model.acceleration(&nu, &tau);
+        let (sn, cs) = st.psi_rad.sin_cos();
+        [
+            st.u_m_s * cs - st.v_m_s * sn,
+            st.u_m_s * sn + st.v_m_s * cs,
+            st.r_rad_s,
+            acc.x,
+            acc.y,
+            acc.z,
+        ]
+    };
+    let step = |st: &VesselState, d: [f64; 6], k: f64| VesselState {
+        north_m: st.north_m + k * d[0],
+        east_m: st.east_m + k * d[1],
+        psi_rad: st.psi_rad + k * d[2],
+        u_m_s: st.u_m_s + k * d[3],
+        v_m_s: st.v_m_s + k * d[4],
+        r_rad_s: st.r_rad_s + k * d[5],
+    };
+    let mid = step(s, rate(s), 0.5 * h_s);
+    let out = step(s, rate(&mid), h_s);
+    if out.is_finite() { out } else { *s }
+}
+
+/// The reference `h_s` ahead by its own derivatives (Taylor to the jerk).
+pub fn predict_reference(r: &RefSample, h_s: f64) -> RefSample {
+    RefSample {
+        pos_m: r.pos_m
+            + h_s * r.vel_m_s
+            + 0.5 * h_s * h_s * r.acc_m_s2
+            + h_s * h_s * h_s / 6.0 * r.jerk_m_s3,
+        vel_m_s: r.vel_m_s + h_s * r.acc_m_s2 + 0.5 * h_s * h_s * r.jerk_m_s3,
+        acc_m_s2: r.acc_m_s2 + h_s * r.jerk_m_s3,
+        jerk_m_s3: r.jerk_m_s3,
+    }
+}
+
 /// The stages a parameter set decides: the one place `Params` become a
 /// running controller, observer and allocator (at start and on every change).
 struct Stages {
@@ -472,6 +531,63 @@ mod tests {
     use nalgebra::Vector2;
 
     use super::*;
+
+    #[test]
+    fn prediction_follows_a_steady_run_and_a_polynomial_reference_exactly() {
+        // Straight at u with thrust balancing the nominal drag: the
+        // prediction moves the boat u h along its heading and keeps nu.
+        let m = VesselParams::default();
+        let u = 1.5;
+        let f = 0.5 * m.d11_n_s_m * u;
+        let s = VesselState {
+            north_m: 2.0,
+            east_m: -1.0,
+            psi_rad: 0.5,
+            u_m_s: u,
+            ..Default::default()
+        };
+        let p = predict_state(&m, &s, (f, f), &Vector3::zeros(), 0.1);
+        assert!(
+            (p.north_m - (2.0 + 0.15 * 0.5_f64.cos())).abs() < 1e-12,
+            "{p:?}"
+        );
+        assert!(
+            (p.east_m - (-1.0 + 0.15 * 0.5_f64.sin())).abs() < 1e-12,
+            "{p:?}"
+        );
+        assert!(
+            (p.u_m_s - u).abs() < 1e-12 && p.r_rad_s.abs() < 1e-12,
+            "{p:?}"
+        );
+        // A yaw moment N from rest in yaw: the midpoint rule gives
+        // r(h) = N h / m33 (1 - d33 h / (2 m33)).
+        let q = predict_state(&m, &s, (f + 10.0, f - 10.0), &Vector3::zeros(), 0.1);
+        let n = m.thruster_spacing_m * 10.0;
+        let want = n * 0.1 / m.m33_kg_m2 * (1.0 - m.d33_n_m_s * 0.1 / (2.0 * m.m33_kg_m2));
+        assert!((q.r_rad_s - want).abs() < 1e-12, "{q:?} vs {want}");
+        // Zero horizon: the state itself.
+        assert_eq!(predict_state(&m, &s, (f, f), &Vector3::zeros(), 0.0), s);
+        // A cubic reference is predicted exactly by its Taylor terms.
+        let r = RefSample {
+            pos_m: nalgebra::Vector2::new(1.0, 2.0),
+            vel_m_s: nalgebra::Vector2::new(0.5, -0.2),
+            acc_m_s2: nalgebra::Vector2::new(0.1, 0.3),
+            jerk_m_s3: nalgebra::Vector2::new(-0.6, 0.6),
+        };
+        let h = 0.2;
+        let at = |t: f64, k: usize| -> nalgebra::Vector2<f64> {
+            let (p, v, a, j) = (r.pos_m, r.vel_m_s, r.acc_m_s2, r.jerk_m_s3);
+            match k {
+                0 => p + v * t + a * t * t / 2.0 + j * t * t * t / 6.0,
+                1 => v + a * t + j * t * t / 2.0,
+                _ => a + j * t,
+            }
+        };
+        let pr = predict_reference(&r, h);
+        assert!((pr.pos_m - at(h, 0)).norm() < 1e-12);
+        assert!((pr.vel_m_s - at(h, 1)).norm() < 1e-12);
+        assert!((pr.acc_m_s2 - at(h, 2)).norm() < 1e-12);
+    }
     use crate::control::test_plant::rk4_step;
 
     fn ideal_config() -> PipelineConfig {

@@ -84,6 +84,9 @@ pub struct LoopSpec {
     /// ALLOC_LAG_COMP: the command's lead over the thruster model
     /// ([`crate::allocation::lag_lead`]), [0, 1].
     pub lag_comp: f64,
+    /// NAV_PREDICT: share of a period the law's state is predicted ahead
+    /// ([`crate::pipeline::predict_state`]), [0, 1].
+    pub predict_share: f64,
 }
 
 /// A plant that differs from the controller's model: the law, the observer
@@ -271,16 +274,25 @@ impl Loop<'_> {
             }
             None => Vector3::zeros(),
         };
-        // 4. The law, allocated without limits (eq. 9 inverted).
+        // 4. The law, allocated without limits (eq. 9 inverted), on the
+        // state predicted NAV_PREDICT of a period ahead (in these moving
+        // coordinates the straight reference stays at the origin, so the
+        // prediction's north moves back by U h).
+        let mut state = VesselState {
+            north_m: s[0],
+            east_m: s[1],
+            psi_rad: s[2],
+            u_m_s: s[3],
+            v_m_s: s[4],
+            r_rad_s: r_meas,
+        };
+        let h = self.spec.predict_share * ts;
+        if h > 0.0 {
+            state = crate::pipeline::predict_state(m, &state, interval.mean_n, &tauhat, h);
+            state.north_m -= self.speed * h;
+        }
         let input = ControlInput {
-            state: VesselState {
-                north_m: s[0],
-                east_m: s[1],
-                psi_rad: s[2],
-                u_m_s: s[3],
-                v_m_s: s[4],
-                r_rad_s: r_meas,
-            },
+            state,
             reference: self.reference(),
             disturbance_n: tauhat,
         };
@@ -416,6 +428,7 @@ mod tests {
             rate_filter_s: 0.0,
             truth: None,
             lag_comp: 0.0,
+            predict_share: 0.0,
         }
     }
 

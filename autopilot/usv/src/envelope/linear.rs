@@ -149,6 +149,7 @@ pub fn analyse(s: &Scenario, reference: &dyn Reference) -> LinearLoop {
         rate_filter_s: 0.0,
         truth: Some(truth.clone()),
         lag_comp: p.alloc_lag_comp,
+        predict_share: p.nav.predict_share,
     };
     let r = radius_at(&spec, &speeds);
     LinearLoop {
