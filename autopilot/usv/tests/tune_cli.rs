@@ -68,8 +68,10 @@ fn tune(dir: &Path, vessel: &Path, scenario: &Path, jobs: &str) -> Value {
         "0.15",
         "--runs",
         "8",
+        // Sixteen held-out draws: the p90 of eight is one draw's CG RMS,
+        // too noisy to tell two gain sets 5-10 % apart.
         "--holdout",
-        "8",
+        "16",
         "--generations",
         "3",
         "--population",

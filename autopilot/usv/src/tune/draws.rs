@@ -40,6 +40,9 @@ pub enum Set {
     Optimise,
     /// Fresh draws for the before/after report.
     HeldOut,
+    /// Draws the final choice among the search's candidates is also scored
+    /// on (neither optimised on nor reported as held out).
+    Validation,
 }
 
 /// `n` draws for `scenarios` scenarios (round robin), seeded: the same
@@ -49,6 +52,7 @@ pub fn draws(n: usize, scenarios: usize, uncertainty: f64, seed: u64, set: Set) 
     rng.set_stream(match set {
         Set::Optimise => 1,
         Set::HeldOut => 2,
+        Set::Validation => 3,
     });
     (0..n)
         .map(|i| Draw {

@@ -10,6 +10,17 @@
 //! vessel (velocity-loop poles and the sampled-data spectral-radius check at
 //! the scenario's loop rate); a refused candidate costs +inf.
 //!
+//! Choice: CMA-ES's best individual on the optimisation draws overfits
+//! them (a p90 over a few draws is noisy), so the best of each generation
+//! (the [`FINALISTS`] best of them), with the shipped gains on the vessel
+//! when those pass the validation, are flown again on a third, fresh set
+//! of draws ([`draws::Set::Validation`], as many as `--runs`). Of those
+//! whose p90 over both sets is no worse than the shipped configuration's,
+//! the one with the lowest CG RMS on the vessel file's own boat (the best
+//! estimate of the real one; the box is its uncertainty) is written; if
+//! none is, the one with the lowest p90. The held-out draws of the report
+//! are never used to choose.
+//!
 //! Deterministic for a seed: the draws are fixed before the search (common
 //! random numbers: every candidate flies the same draws), each run is a pure
 //! function of its scenario, and CMA-ES gets its values back in its own
@@ -291,6 +302,9 @@ fn problem(args: &TuneArgs, controller: ControllerKind) -> Result<Problem, CliEr
     })
 }
 
+/// How many of the generations' best sets are flown on the validation draws.
+pub const FINALISTS: usize = 4;
+
 /// Runs the search on `problem` (no file written); the progress bar is `bar`.
 pub fn search(problem: &Problem, args: &TuneArgs, bar: &ProgressBar) -> Result<Outcome, CliError> {
     let started = Instant::now();
@@ -331,9 +345,16 @@ pub fn search(problem: &Problem, args: &TuneArgs, bar: &ProgressBar) -> Result<O
         .build(objective)
         .map_err(|e| CliError::Usage(format!("CMA-ES options: {e:?}")))?;
     let mut generations = 0;
+    // The best of each generation: the finalists are taken from these.
+    let mut per_generation: Vec<(Vec<f64>, f64)> = Vec::new();
     loop {
         let done = cma.next_parallel();
         generations += 1;
+        if let Some(b) = cma.current_best_individual()
+            && b.value.is_finite()
+        {
+            per_generation.push((b.point.as_slice().to_vec(), b.value));
+        }
         let best = cma
             .overall_best_individual()
             .map_or(f64::INFINITY, |b| b.value);
@@ -347,28 +368,76 @@ pub fn search(problem: &Problem, args: &TuneArgs, bar: &ProgressBar) -> Result<O
             break;
         }
     }
-    // The best accepted candidate, or the shipped gains on the vessel if
-    // nothing beat them; a refused set is never chosen (its cost is inf).
-    let mut best: Option<(Vec<f64>, f64)> = cma
-        .overall_best_individual()
-        .filter(|b| b.value.is_finite())
-        .map(|b| {
-            (
-                knobs::values(problem.knobs, &problem.shipped, b.point.as_slice()),
-                b.value,
-            )
-        });
-    if let Ok(p90) = shipped_on_vessel.as_ref()
-        && best.as_ref().is_none_or(|b| b.1 >= *p90)
-    {
-        best = Some((problem.shipped.clone(), *p90));
+    // Finalists: the FINALISTS best generation winners (accepted sets only:
+    // a refused one costs inf), plus the shipped gains on the vessel.
+    per_generation.sort_by(|a, b| a.1.total_cmp(&b.1));
+    let mut finalists: Vec<Vec<f64>> = Vec::new();
+    for (x, _) in per_generation {
+        let values = knobs::values(problem.knobs, &problem.shipped, &x);
+        if !finalists.contains(&values) {
+            finalists.push(values);
+        }
+        if finalists.len() == FINALISTS {
+            break;
+        }
     }
-    let Some((values, tuned_p90)) = best else {
+    if shipped_on_vessel.is_ok() && !finalists.contains(&problem.shipped) {
+        finalists.push(problem.shipped.clone());
+    }
+    if finalists.is_empty() {
         return Err(CliError::Run(format!(
             "no candidate in {generations} generations passed the validation on this vessel \
              (the shipped gains: {}); try more --generations or another --seed",
             shipped_on_vessel.err().unwrap_or_default()
         )));
+    }
+    bar.set_message(format!("choosing among {} finalists", finalists.len()));
+    let validation = draws::draws(
+        args.runs,
+        n_scen,
+        args.uncertainty,
+        args.seed,
+        Set::Validation,
+    );
+    let both: Vec<Draw> = opt.iter().chain(validation.iter()).cloned().collect();
+    let centres: Vec<Draw> = problem
+        .bases
+        .iter()
+        .enumerate()
+        .map(|(i, b)| draws::centre(i, &b.scenario))
+        .collect();
+    let shipped_both = percentile(&problem.fly(&shipped, &both), 90.0);
+    // (values, p90 on the optimisation draws, p90 on both sets, mean CG RMS
+    // on the vessel file's own boat).
+    let mut scored: Vec<(Vec<f64>, f64, f64, f64)> = Vec::new();
+    for values in finalists {
+        let Ok(params) = problem.params_at(&values) else {
+            continue;
+        };
+        let config = problem.on_vessel(params);
+        let costs = problem.fly(&config, &both);
+        let score = percentile(&costs, 90.0);
+        let centre = problem.fly(&config, &centres);
+        let centre = centre.iter().sum::<f64>() / centre.len().max(1) as f64;
+        if score.is_finite() {
+            scored.push((values, percentile(&costs[..opt.len()], 90.0), score, centre));
+        }
+    }
+    // The boat the vessel file describes is the best estimate of the real
+    // one, the box its uncertainty: among the finalists whose p90 over both
+    // sets is no worse than the shipped configuration's, the one that flies
+    // that boat best; if none is, the lowest p90.
+    let robust: Vec<&(Vec<f64>, f64, f64, f64)> =
+        scored.iter().filter(|c| c.2 <= shipped_both).collect();
+    let chosen = if robust.is_empty() {
+        scored.iter().min_by(|a, b| a.2.total_cmp(&b.2))
+    } else {
+        robust.into_iter().min_by(|a, b| a.3.total_cmp(&b.3))
+    };
+    let Some((values, tuned_p90, _, _)) = chosen.cloned() else {
+        return Err(CliError::Run(
+            "no finalist could be flown on the validation draws".into(),
+        ));
     };
     // Checked again as written (the values are already the file's REAL32).
     let tuned = problem.on_vessel(
@@ -378,12 +447,6 @@ pub fn search(problem: &Problem, args: &TuneArgs, bar: &ProgressBar) -> Result<O
     );
     let holdout_shipped = problem.fly(&shipped, &held);
     let holdout_tuned = problem.fly(&tuned, &held);
-    let centres: Vec<Draw> = problem
-        .bases
-        .iter()
-        .enumerate()
-        .map(|(i, b)| draws::centre(i, &b.scenario))
-        .collect();
     let centre_shipped = problem.fly(&shipped, &centres);
     let centre_tuned = problem.fly(&tuned, &centres);
     Ok(Outcome {
