@@ -310,7 +310,6 @@ pub struct NavParams {
     /// predicted this share of a control period ahead on the nominal model
     /// with the thrust and disturbance now, so the held command is computed
     /// for the middle of its hold (0.5) rather than its start (0), [0, 1].
-    #[serde(default)]
     pub predict_share: f64,
 }
 
@@ -1369,8 +1368,9 @@ impl Params {
         })
     }
 
-    /// What the stability check is run on.
-    fn loop_spec(&self, model: &VesselParams) -> stability::LoopSpec {
+    /// What the stability check is run on: the loop these parameters fly on
+    /// `model` (the nominal plant; set `truth` for another boat).
+    pub fn loop_spec(&self, model: &VesselParams) -> stability::LoopSpec {
         stability::LoopSpec {
             gains: self.ida_pbc,
             alpha_per_s: self.observer.enable.then(|| self.observer.alpha_per_s()),

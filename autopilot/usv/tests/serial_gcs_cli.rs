@@ -4,43 +4,10 @@
 //! that is missing is a log line and retried while the vehicle runs.
 
 use std::io::{BufRead, BufReader};
-use std::path::Path;
-use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-fn spawn(dir: &Path, args: &[&str]) -> Child {
-    Command::new(env!("CARGO_BIN_EXE_usv"))
-        .args(args)
-        .current_dir(dir)
-        .env("USV_RUN_DIR", dir.join("run"))
-        .env("USV_PARAM_FILE", dir.join("params.parm"))
-        .env("NO_COLOR", "1")
-        .stdin(Stdio::null())
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("usv runs")
-}
-
-/// Runs `usv` in `dir` and returns (exit code, stderr); a start that is not
-/// refused within 60 s is killed and fails the test.
-fn refused(dir: &Path, args: &[&str]) -> (i32, String) {
-    let mut child = spawn(dir, args);
-    let t0 = Instant::now();
-    while child.try_wait().expect("wait").is_none() {
-        if t0.elapsed() > Duration::from_secs(60) {
-            let _ = child.kill();
-            let _ = child.wait();
-            panic!("usv {args:?} started instead of refusing");
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    let out = child.wait_with_output().expect("output");
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
+mod common;
+use common::{refused_in, spawn_in};
 
 #[test]
 fn malformed_serial_addresses_exit_2_naming_the_problem() {
@@ -58,7 +25,7 @@ fn malformed_serial_addresses_exit_2_naming_the_problem() {
         for extra in [vec![], vec!["--signing-key", key.as_str()]] {
             let mut args = vec!["sitl", "--gcs", addr, "--http", "off"];
             args.extend(&extra);
-            let (code, err) = refused(d.path(), &args);
+            let (code, err) = refused_in(d.path(), &args);
             assert_eq!(code, 2, "{args:?}: {err}");
             assert!(err.contains(addr) && err.contains(why), "{args:?}: {err}");
         }
@@ -74,14 +41,14 @@ fn malformed_serial_addresses_exit_2_naming_the_problem() {
             "--signing-key",
             key.as_str(),
         ];
-        let (code, err) = refused(d.path(), &args);
+        let (code, err) = refused_in(d.path(), &args);
         assert_eq!(code, 2, "{args:?}: {err}");
         assert!(err.contains(addr) && err.contains(why), "{args:?}: {err}");
     }
     // The config file's endpoints go through the same check.
     let cfg = d.path().join("boat.toml");
     std::fs::write(&cfg, "[links]\ngcs = [\"serial:/dev/x:abc\"]\n").unwrap();
-    let (code, err) = refused(
+    let (code, err) = refused_in(
         d.path(),
         &[
             "sitl",
@@ -98,7 +65,7 @@ fn malformed_serial_addresses_exit_2_naming_the_problem() {
 #[test]
 fn an_unsigned_radio_is_refused_saying_what_to_do() {
     let d = tempfile::tempdir().unwrap();
-    let (code, err) = refused(
+    let (code, err) = refused_in(
         d.path(),
         &[
             "sitl",
@@ -126,7 +93,7 @@ fn a_missing_serial_port_is_logged_and_retried_while_the_vehicle_runs() {
     std::fs::write(&key, "usv-secret\n").unwrap();
     let missing = d.path().join("no-radio-here");
     let ep = format!("serial:{}:57600", missing.display());
-    let mut child = spawn(
+    let mut child = spawn_in(
         d.path(),
         &[
             "sitl",

@@ -142,14 +142,8 @@ pub fn analyse(s: &Scenario, reference: &dyn Reference) -> LinearLoop {
     let mean = sum / n.max(1) as f64;
     let speeds = [cap(mean), cap(peak)];
     let spec = LoopSpec {
-        gains: p.ida_pbc,
-        alpha_per_s: p.observer.enable.then(|| p.observer.alpha_per_s()),
-        model: s.pipeline.model.clone(),
-        loop_rate_hz: p.loop_rate_hz,
-        rate_filter_s: 0.0,
         truth: Some(truth.clone()),
-        lag_comp: p.alloc_lag_comp,
-        predict_share: p.nav.predict_share,
+        ..p.loop_spec(&s.pipeline.model)
     };
     let r = radius_at(&spec, &speeds);
     LinearLoop {

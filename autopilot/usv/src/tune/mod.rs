@@ -324,7 +324,8 @@ pub fn search(problem: &Problem, args: &TuneArgs, bar: &ProgressBar) -> Result<O
         Set::HeldOut,
     );
     let shipped = problem.shipped_config();
-    let shipped_p90 = percentile(&problem.fly(&shipped, &opt), 90.0);
+    let shipped_opt = problem.fly(&shipped, &opt);
+    let shipped_p90 = percentile(&shipped_opt, 90.0);
     // The shipped gains on the vessel's model: often refused (a heavier or
     // slower boat moves the sampled loop's radius), then CMA-ES starts
     // from an infeasible mean and finds the accepted region around it.
@@ -406,7 +407,11 @@ pub fn search(problem: &Problem, args: &TuneArgs, bar: &ProgressBar) -> Result<O
         .enumerate()
         .map(|(i, b)| draws::centre(i, &b.scenario))
         .collect();
-    let shipped_both = percentile(&problem.fly(&shipped, &both), 90.0);
+    // The shipped configuration has flown the optimisation draws already.
+    let shipped_both = percentile(
+        &[shipped_opt, problem.fly(&shipped, &validation)].concat(),
+        90.0,
+    );
     // (values, p90 on the optimisation draws, p90 on both sets, mean CG RMS
     // on the vessel file's own boat).
     let mut scored: Vec<(Vec<f64>, f64, f64, f64)> = Vec::new();
