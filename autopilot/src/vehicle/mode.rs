@@ -1,7 +1,10 @@
 //! Flight modes with ArduPilot Rover's `custom_mode` numbers, so MAVProxy and
-//! QGroundControl name them.
+//! QGroundControl name them, and the vehicle's mode changes.
 
 use serde::{Deserialize, Serialize};
+
+use super::executor::MissionRun;
+use super::{MissionItem, Severity, Vehicle, VehicleError};
 
 /// A vehicle mode. The discriminants are ArduPilot Rover's `custom_mode`.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -83,6 +86,62 @@ impl Mode {
     /// True when the mode steers the boat (needs a position estimate).
     pub fn is_autonomous(self) -> bool {
         !matches!(self, Mode::Manual | Mode::Hold)
+    }
+}
+
+// ----- mode changes -------------------------------------------------------
+
+impl Vehicle {
+    /// A position estimate the autonomous modes can steer by.
+    pub(super) fn position_ok(&self) -> bool {
+        let o = &self.telemetry.observation;
+        o.estimate.is_some() && o.nav.usable()
+    }
+
+    /// Changes mode. Autonomous modes need a position estimate; AUTO needs a
+    /// mission with a waypoint.
+    pub fn set_mode(&mut self, t_s: f64, mode: Mode) -> Result<(), VehicleError> {
+        if mode.is_autonomous() && !self.position_ok() {
+            let e = VehicleError::NotNow(format!(
+                "Mode change to {} failed: no position estimate",
+                mode.name()
+            ));
+            self.say(t_s, Severity::Error, e.to_string());
+            return Err(e);
+        }
+        if mode == Mode::Auto
+            && self.active_trajectory.is_none()
+            && !self.mission.iter().any(MissionItem::is_nav)
+        {
+            let e = VehicleError::Denied("Mode change to AUTO failed: no mission".into());
+            self.say(t_s, Severity::Error, e.to_string());
+            return Err(e);
+        }
+        self.enter_mode(t_s, mode);
+        Ok(())
+    }
+
+    pub(super) fn enter_mode(&mut self, t_s: f64, mode: Mode) {
+        // Any mode change, even to GUIDED again, stops the manoeuvres.
+        self.stop_ident(t_s, "mode change");
+        if mode == Mode::Guided && self.mode != Mode::Guided {
+            self.guided_target_m = None;
+            self.guided_vel = None;
+            self.guided_speed_m_s = None;
+        }
+        if mode != self.mode {
+            self.manual = None;
+        }
+        if mode == Mode::Auto && self.mode != Mode::Auto && self.run.complete {
+            // Re-entering AUTO after completion restarts the mission.
+            self.run = MissionRun::default();
+        }
+        if mode != self.mode {
+            self.say(t_s, Severity::Info, format!("Mode {}", mode.name()));
+        }
+        self.mode = mode;
+        self.plan = None;
+        self.replan = true;
     }
 }
 

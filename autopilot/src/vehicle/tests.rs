@@ -1,6 +1,7 @@
 //! Vehicle state machine scenarios: arming checks, failsafes, modes, missions.
 
 use super::*;
+use crate::VesselState;
 use crate::nav::{InitStage, NavHealth, NavInput};
 
 const ORIGIN: GeoPoint = GeoPoint {
@@ -1209,5 +1210,174 @@ fn prearm_failure_is_reported_every_30_s_while_disarmed() {
         3,
         "at the first failure, then every 30 s: {:?}",
         texts(&v)
+    );
+}
+
+/// The STATUSTEXTs after `cursor` that are not the periodic "PreArm:"
+/// reports, and the new cursor.
+fn texts_after(v: &Vehicle, cursor: u64) -> (Vec<String>, u64) {
+    let (events, next) = v.events_since(cursor);
+    let texts = events
+        .into_iter()
+        .filter_map(|e| match e.kind {
+            EventKind::StatusText { text, .. } if !text.starts_with("PreArm:") => Some(text),
+            _ => None,
+        })
+        .collect();
+    (texts, next)
+}
+
+/// Observes `obs` for `n` ticks of 0.1 s from `t`; returns the next time.
+fn hold_obs(v: &mut Vehicle, t: f64, n: usize, obs: &Observation) -> f64 {
+    for k in 0..n {
+        v.observe(t + 0.1 * k as f64, obs);
+    }
+    t + 0.1 * n as f64
+}
+
+/// Every failsafe announces its raise once (the texts ground stations
+/// show), takes its action once, and announces its clear once, however
+/// many ticks the condition lasts.
+#[test]
+fn each_failsafe_announces_raise_and_clear_once_with_its_text() {
+    let armed_loiter = || {
+        let mut v = vehicle();
+        v.arm(0.0, false).unwrap();
+        v.set_mode(0.0, Mode::Loiter).unwrap();
+        v.observe(0.1, &healthy_at(0.0, 0.0));
+        let c = v.latest_event_seq();
+        (v, c)
+    };
+    let ok = healthy_at(0.0, 0.0);
+
+    // Board lost, then back.
+    let (mut v, c) = armed_loiter();
+    let lost = Observation {
+        board_alive: false,
+        ..ok
+    };
+    let t = hold_obs(&mut v, 1.0, 5, &lost);
+    hold_obs(&mut v, t, 5, &ok);
+    let (got, _) = texts_after(&v, c);
+    assert_eq!(
+        got,
+        [
+            "Failsafe: board lost, motors neutral",
+            "Mode HOLD",
+            "Board link restored"
+        ]
+    );
+
+    // IMU stale, then back.
+    let (mut v, c) = armed_loiter();
+    let mut stale = ok;
+    stale.nav.health = Some(NavHealth::Stale {
+        input: NavInput::Imu,
+        age_s: 0.5,
+    });
+    let t = hold_obs(&mut v, 1.0, 5, &stale);
+    hold_obs(&mut v, t, 5, &ok);
+    let (got, _) = texts_after(&v, c);
+    assert_eq!(
+        got,
+        [
+            "Failsafe: sensors lost, motors neutral",
+            "Mode HOLD",
+            "Sensors restored"
+        ]
+    );
+
+    // Position uncertainty above FS_EKF_THRESH, then below.
+    let (mut v, c) = armed_loiter();
+    let thresh = f64::from(v.param_get("FS_EKF_THRESH").unwrap());
+    let mut vague = ok;
+    vague.nav.position_std_m = Some(thresh * 1.5);
+    let t = hold_obs(&mut v, 1.0, 5, &vague);
+    hold_obs(&mut v, t, 5, &ok);
+    let (got, _) = texts_after(&v, c);
+    assert_eq!(
+        got,
+        [
+            format!("Failsafe: EKF position uncertainty above {thresh:.2} m, HOLD").as_str(),
+            "Mode HOLD",
+            "EKF failsafe cleared"
+        ]
+    );
+
+    // Ground station lost with FS_ACTION = RTL, then heard again.
+    let (mut v, _) = armed_loiter();
+    v.param_set(0.1, "FS_ACTION", 1.0).unwrap();
+    v.gcs_heartbeat(0.1);
+    let c = v.latest_event_seq();
+    let timeout = f64::from(v.param_get("FS_TIMEOUT").unwrap());
+    let t = hold_obs(&mut v, timeout + 1.0, 5, &ok);
+    v.gcs_heartbeat(t);
+    hold_obs(&mut v, t, 5, &ok);
+    let (got, _) = texts_after(&v, c);
+    assert_eq!(got, ["Failsafe: GCS, RTL", "Mode RTL", "GCS failsafe cleared"]);
+    // Disarmed it only reports.
+    let mut v = vehicle();
+    v.gcs_heartbeat(0.0);
+    let c = v.latest_event_seq();
+    hold_obs(&mut v, timeout + 1.0, 5, &ok);
+    assert_eq!(texts_after(&v, c).0, ["Failsafe: GCS lost, continuing"]);
+
+    // Fence: disarmed a report; armed FENCE_ACTION = HOLD.
+    let mut v = vehicle();
+    square_fence(&mut v, 20.0);
+    v.param_set(0.0, "FENCE_ENABLE", 1.0).unwrap();
+    v.param_set(0.0, "FENCE_ACTION", 2.0).unwrap();
+    let c = v.latest_event_seq();
+    let t = hold_obs(&mut v, 1.0, 5, &healthy_at(50.0, 0.0));
+    let t = hold_obs(&mut v, t, 5, &ok);
+    assert_eq!(
+        texts_after(&v, c).0,
+        ["Fence breached", "Fence breach cleared"]
+    );
+    assert_eq!(v.fence_breaches().0, 1);
+    v.arm(t, false).unwrap();
+    v.set_mode(t, Mode::Loiter).unwrap();
+    let c = v.latest_event_seq();
+    hold_obs(&mut v, t + 1.0, 5, &healthy_at(19.5, 0.0));
+    assert_eq!(
+        texts_after(&v, c).0,
+        ["Failsafe: fence breach, HOLD", "Mode HOLD"]
+    );
+    assert_eq!(v.fence_breaches().0, 2);
+
+    // Collision: latched in HOLD, cleared silently.
+    let (mut v, c) = armed_loiter();
+    let hit = Observation {
+        collision: true,
+        ..ok
+    };
+    let t = hold_obs(&mut v, 1.0, 3, &hit);
+    let t = hold_obs(&mut v, t, 3, &ok);
+    assert!(v.failsafes().collision, "latched while armed in HOLD");
+    v.disarm(t, false).unwrap();
+    hold_obs(&mut v, t, 2, &ok);
+    assert!(!v.failsafes().collision);
+    assert_eq!(
+        texts_after(&v, c).0,
+        [
+            "Failsafe: collision, motors neutral, HOLD",
+            "Mode HOLD",
+            "Disarming motors"
+        ]
+    );
+
+    // Low battery while disarmed: reported, cleared when the voltage is back.
+    let mut v = vehicle();
+    v.param_set(0.0, "BATT_LOW_VOLT", 22.0).unwrap();
+    v.param_set(0.0, "BATT_LOW_TIMER", 0.5).unwrap();
+    let c = v.latest_event_seq();
+    let t = hold_obs(&mut v, 1.0, 10, &on_battery(21.0));
+    hold_obs(&mut v, t, 5, &on_battery(25.0));
+    assert_eq!(
+        texts_after(&v, c).0,
+        [
+            "Failsafe: battery low 21.00 V < BATT_LOW_VOLT 22.00 V",
+            "Battery failsafe cleared"
+        ]
     );
 }
