@@ -1314,7 +1314,10 @@ fn each_failsafe_announces_raise_and_clear_once_with_its_text() {
     v.gcs_heartbeat(t);
     hold_obs(&mut v, t, 5, &ok);
     let (got, _) = texts_after(&v, c);
-    assert_eq!(got, ["Failsafe: GCS, RTL", "Mode RTL", "GCS failsafe cleared"]);
+    assert_eq!(
+        got,
+        ["Failsafe: GCS, RTL", "Mode RTL", "GCS failsafe cleared"]
+    );
     // Disarmed it only reports.
     let mut v = vehicle();
     v.gcs_heartbeat(0.0);
