@@ -11,8 +11,11 @@ use mavlink_bridge::board::{BoardAddress, BoardEvent, BoardLink, BoardLinkConfig
 use physics::BodyState;
 use tokio::sync::mpsc;
 
+use super::run::first_fix;
 use super::*;
 use crate::board_emulator::{EmulatorConfig, EmulatorHandle, EmulatorTransport};
+use crate::runtime::{LoopConfig, Percentiles};
+use autopilot::pipeline::PipelineConfig;
 
 const WAIT: Duration = Duration::from_secs(20);
 const HOME: [f64; 2] = DEFAULT_HOME;
