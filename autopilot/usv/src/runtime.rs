@@ -546,9 +546,6 @@ impl State {
     }
 }
 
-/// True when a parameter the control pipeline uses changed (controller
-/// choice, IDA-PBC, observer and baseline gains). Failsafe, mission and
-/// fence parameters live in the vehicle only and never touch the pipeline.
 /// MAVLink severity to the vehicle's.
 fn severity(s: MavSeverity) -> Severity {
     match s {
@@ -563,6 +560,9 @@ fn severity(s: MavSeverity) -> Severity {
     }
 }
 
+/// True when a parameter the control pipeline uses changed (controller
+/// choice, IDA-PBC, observer and baseline gains). Failsafe, mission and
+/// fence parameters live in the vehicle only and never touch the pipeline.
 fn control_params_differ(a: &autopilot::params::Params, b: &autopilot::params::Params) -> bool {
     a.controller != b.controller
         || a.ida_pbc != b.ida_pbc
@@ -642,184 +642,302 @@ fn flight_row(
 pub async fn run(
     config: LoopConfig,
     pipeline_config: PipelineConfig,
-    mut io: LoopIo,
+    io: LoopIo,
 ) -> Result<LoopReport, RuntimeError> {
-    if !(config.rate_hz.is_finite() && (1.0..=1000.0).contains(&config.rate_hz)) {
-        return Err(RuntimeError::Rate(config.rate_hz));
-    }
-    pipeline_config.validate()?;
-    let dt = 1.0 / config.rate_hz;
-    let mut st = State {
-        pipeline: Pipeline::new(pipeline_config.clone())?,
-        pipeline_config,
-        connected: false,
-        board_rx_s: None,
-        board_fault: false,
-        last_gnss: None,
-        marker_us: None,
-        last_imu_arrival: None,
-        time: BoardTime::new(io.clock.is_simulated()),
-        board_rebooted: false,
-        newest_sample_s: [f64::NEG_INFINITY; 2],
-        out_of_order: 0,
-        version: None,
-        kill_switch: None,
-        battery: None,
-        texts: Vec::new(),
-        handshake_wait_from_s: None,
-        nav_errors: 0,
-        raw: RawSamples::default(),
-    };
-    let clock = io.clock.clone();
-    let simulated = clock.is_simulated();
-    let mut report = LoopReport::default();
-    let mut jitter = Vec::new();
-    let mut compute = Vec::new();
-    let mut k: u64 = (clock.now_s() / dt).ceil() as u64;
-    let mut next_heartbeat_s = f64::NEG_INFINITY;
-    let mut last_thrust = [0.0f64; 2];
-    let mut last_sent_us: Option<u64> = None;
-    let mut last_heartbeat_armed: Option<bool> = None;
-    let mut was_connected = false;
-    // Wall clock without lockstep (`usv run`, real-time SITL): sensor-triggered ticks.
-    let sensor_triggered = !simulated && !config.lockstep;
-    let mut last_tick_s: Option<f64> = None;
-    let mut last_signals: Option<TickOutput> = None;
-    let mut collisions_seen = io
-        .collisions
-        .as_ref()
-        .map_or(0, |c| c.load(Ordering::Relaxed));
-    let wall0 = Instant::now();
-    let sim0 = clock.now_s();
+    let mut l = Loop::new(config, pipeline_config, io)?;
     tracing::info!(
-        rate_hz = config.rate_hz,
-        lockstep = config.lockstep,
-        simulated,
+        rate_hz = l.config.rate_hz,
+        lockstep = l.config.lockstep,
+        simulated = l.simulated,
         "autopilot loop running"
     );
-
-    'ticks: loop {
-        // 1a. Wait for the tick, feeding board events meanwhile.
-        let (mut t, mut tick_dt) = if sensor_triggered {
-            // Real time: tick on the IMU sample that arrives once at least
-            // 3/4 of a period has passed (phase-locked to the board, so a
-            // sample waits microseconds, not up to a period, for its
-            // command); without samples, tick anyway after 5/4 of a period.
-            let now0 = clock.now_s();
-            let earliest = last_tick_s.map_or(now0, |l| l + 0.75 * dt);
-            let fallback = last_tick_s.map_or(now0 + dt, |l| l + 1.25 * dt);
-            let sleep = clock.sleep_until(fallback);
-            tokio::pin!(sleep);
-            loop {
-                tokio::select! {
-                    biased;
-                    _ = io.shutdown.changed() => break 'ticks,
-                    ev = io.events.recv() => match ev {
-                        Some(ev) => {
-                            let imu = matches!(ev, BoardEvent::Imu(..));
-                            st.on_event(ev, clock.now_s());
-                            if imu && clock.now_s() >= earliest {
-                                break;
-                            }
-                        }
-                        None => break 'ticks,
-                    },
-                    _ = &mut sleep => break,
-                }
-            }
-            let now = clock.now_s();
-            let interval = last_tick_s.map_or(dt, |l| now - l);
-            if last_tick_s.is_some() {
-                jitter.push(interval - dt);
-            }
-            last_tick_s = Some(now);
-            (now, interval.clamp(0.5 * dt, 2.0 * dt))
-        } else {
-            let t = k as f64 * dt;
-            let sleep = clock.sleep_until(t);
-            tokio::pin!(sleep);
-            let t_us = (t * 1e6).round() as u64;
-            loop {
-                tokio::select! {
-                    biased;
-                    _ = io.shutdown.changed() => break 'ticks,
-                    ev = io.events.recv() => match ev {
-                        Some(ev) => st.on_event(ev, clock.now_s()),
-                        None => break 'ticks,
-                    },
-                    _ = &mut sleep => break,
-                }
-                // Lockstep resync: the board waits at an earlier tick than
-                // ours (it came up, or came back, after we passed it). Answer
-                // that tick with neutral so both sides meet again.
-                if st.board_rebooted {
-                    // Stamps of the old boot mean nothing to the new one.
-                    last_sent_us = None;
-                }
-                if config.lockstep
-                    && st.connected
-                    && let Some(m) = st.marker_us
-                    && st.marker_loop_us().is_some_and(|ml| ml < t_us)
-                    && last_sent_us.is_none_or(|s| s < m)
-                {
-                    io.board.send_motors(m, 0.0, 0.0, None);
-                    last_sent_us = Some(m);
-                    report.resyncs += 1;
-                }
-            }
-            if !simulated {
-                jitter.push(clock.now_s() - t);
-            }
-            (t, dt)
-        };
-        // 1b. Lockstep: everything the board sent up to t.
-        if config.lockstep && st.connected {
-            let target_us = (t * 1e6).round() as u64;
-            let deadline =
-                tokio::time::Instant::now() + Duration::from_secs_f64(config.barrier_timeout_s);
-            while st.connected && st.marker_loop_us().is_none_or(|m| m < target_us) {
-                tokio::select! {
-                    biased;
-                    _ = io.shutdown.changed() => break 'ticks,
-                    ev = io.events.recv() => match ev {
-                        Some(ev) => st.on_event(ev, clock.now_s()),
-                        None => break 'ticks,
-                    },
-                    _ = tokio::time::sleep_until(deadline) => {
-                        report.barrier_misses += 1;
-                        break;
-                    }
-                }
-            }
-            // The board ran on alone (it rebooted, or paused lockstep) and
-            // waits at a later tick: jump there instead of replaying the
-            // missed ticks with its newer samples (the estimator would see
-            // samples from after the tick it is asked about).
-            if let Some(m) = st.marker_loop_us()
-                && m as f64 > (t + 0.5 * dt) * 1e6
-            {
-                let k_board = (m as f64 * 1e-6 / dt).round() as u64;
-                if k_board > k {
-                    report.resyncs += 1;
-                    tick_dt = ((k_board - k) as f64 + 1.0) * dt;
-                    tick_dt = tick_dt.min(2.0 * dt);
-                    k = k_board;
-                    t = k as f64 * dt;
-                }
-            }
-        }
+    while let Some((t, tick_dt)) = l.wait_for_tick().await {
         // Anything else already queued (real time: the newest samples).
-        while let Ok(ev) = io.events.try_recv() {
-            st.on_event(ev, clock.now_s());
-        }
+        l.drain_events();
         let started = Instant::now();
-        if let Some(h) = io.hook.as_mut() {
-            io.vehicle.with(|v| h(t, v));
+        if let Some(h) = l.io.hook.as_mut() {
+            l.io.vehicle.with(|v| h(t, v));
         }
+        let seen = l.vehicle_tick(t);
+        let (out, cmd) = l.control(t, tick_dt, &seen);
+        l.write_command(t, cmd.thrust, seen.armed);
+        l.record_compute(started);
+        l.last_thrust = cmd.thrust;
+        l.last_signals = Some(out);
+        l.log(t, &out, &cmd, &seen);
+        l.publish(t, &out, &cmd, &seen);
+        l.next_tick();
+    }
+    Ok(l.finish())
+}
 
-        // 2. The vehicle sees this tick's situation and says what to track.
-        // FS_BOARD_TMO, range-checked by the params table.
-        let board_timeout_s = io.vehicle.with(|v| v.params().failsafe.board_timeout_s);
+/// What the vehicle said for one tick (step 2), and the board and
+/// estimate verdicts it was given.
+struct VehicleSays {
+    /// The reference to track (`None`: neutral).
+    reference: Option<autopilot::guidance::RefSample>,
+    /// The identification manoeuvres' open-loop command.
+    ident: Option<autopilot::ident::IdentCommand>,
+    /// The joystick's thrust in MANUAL.
+    manual: Option<[f64; 2]>,
+    armed: bool,
+    mode: autopilot::vehicle::Mode,
+    board_alive: bool,
+    nav_ok: bool,
+}
+
+/// What the control step (3) decided to send.
+struct Command {
+    /// Thrust [left, right], N, after the neutral rules.
+    thrust: [f64; 2],
+    /// The reference tracked (`None` without a healthy board and estimate).
+    reference: Option<autopilot::guidance::RefSample>,
+    /// The identification manoeuvres' command actually flown.
+    ident: Option<autopilot::ident::IdentCommand>,
+}
+
+/// The loop's state between ticks: the board side ([`State`]), the tick
+/// schedule and the figures for the [`LoopReport`].
+struct Loop {
+    config: LoopConfig,
+    io: LoopIo,
+    st: State,
+    clock: Arc<dyn Clock>,
+    /// Period, s.
+    dt: f64,
+    simulated: bool,
+    /// Wall clock without lockstep (`usv run`, real-time SITL): sensor-triggered ticks.
+    sensor_triggered: bool,
+    report: LoopReport,
+    jitter: Vec<f64>,
+    compute: Vec<f64>,
+    /// Index of the next tick on the schedule (timer ticks).
+    k: u64,
+    next_heartbeat_s: f64,
+    last_thrust: [f64; 2],
+    last_sent_us: Option<u64>,
+    last_heartbeat_armed: Option<bool>,
+    was_connected: bool,
+    last_tick_s: Option<f64>,
+    last_signals: Option<TickOutput>,
+    collisions_seen: u64,
+    wall0: Instant,
+    sim0: f64,
+}
+
+impl Loop {
+    fn new(
+        config: LoopConfig,
+        pipeline_config: PipelineConfig,
+        io: LoopIo,
+    ) -> Result<Self, RuntimeError> {
+        if !(config.rate_hz.is_finite() && (1.0..=1000.0).contains(&config.rate_hz)) {
+            return Err(RuntimeError::Rate(config.rate_hz));
+        }
+        pipeline_config.validate()?;
+        let dt = 1.0 / config.rate_hz;
+        let st = State {
+            pipeline: Pipeline::new(pipeline_config.clone())?,
+            pipeline_config,
+            connected: false,
+            board_rx_s: None,
+            board_fault: false,
+            last_gnss: None,
+            marker_us: None,
+            last_imu_arrival: None,
+            time: BoardTime::new(io.clock.is_simulated()),
+            board_rebooted: false,
+            newest_sample_s: [f64::NEG_INFINITY; 2],
+            out_of_order: 0,
+            version: None,
+            kill_switch: None,
+            battery: None,
+            texts: Vec::new(),
+            handshake_wait_from_s: None,
+            nav_errors: 0,
+            raw: RawSamples::default(),
+        };
+        let clock = io.clock.clone();
+        let simulated = clock.is_simulated();
+        let collisions_seen = io
+            .collisions
+            .as_ref()
+            .map_or(0, |c| c.load(Ordering::Relaxed));
+        Ok(Self {
+            k: (clock.now_s() / dt).ceil() as u64,
+            sensor_triggered: !simulated && !config.lockstep,
+            wall0: Instant::now(),
+            sim0: clock.now_s(),
+            config,
+            io,
+            st,
+            clock,
+            dt,
+            simulated,
+            report: LoopReport::default(),
+            jitter: Vec::new(),
+            compute: Vec::new(),
+            next_heartbeat_s: f64::NEG_INFINITY,
+            last_thrust: [0.0; 2],
+            last_sent_us: None,
+            last_heartbeat_armed: None,
+            was_connected: false,
+            last_tick_s: None,
+            last_signals: None,
+            collisions_seen,
+        })
+    }
+
+    /// Step 1: waits for the next tick, feeding board events meanwhile;
+    /// returns its time and the step to integrate over, s (`None`: stop).
+    async fn wait_for_tick(&mut self) -> Option<(f64, f64)> {
+        if self.sensor_triggered {
+            self.wait_sensor_tick().await
+        } else {
+            let t = self.wait_timer_tick().await?;
+            self.lockstep_barrier(t, self.dt).await
+        }
+    }
+
+    /// Real time: tick on the IMU sample that arrives once at least 3/4 of
+    /// a period has passed (phase-locked to the board, so a sample waits
+    /// microseconds, not up to a period, for its command); without samples,
+    /// tick anyway after 5/4 of a period.
+    async fn wait_sensor_tick(&mut self) -> Option<(f64, f64)> {
+        let (clock, dt) = (self.clock.clone(), self.dt);
+        let now0 = clock.now_s();
+        let earliest = self.last_tick_s.map_or(now0, |l| l + 0.75 * dt);
+        let fallback = self.last_tick_s.map_or(now0 + dt, |l| l + 1.25 * dt);
+        let sleep = clock.sleep_until(fallback);
+        tokio::pin!(sleep);
+        loop {
+            tokio::select! {
+                biased;
+                _ = self.io.shutdown.changed() => return None,
+                ev = self.io.events.recv() => match ev {
+                    Some(ev) => {
+                        let imu = matches!(ev, BoardEvent::Imu(..));
+                        self.st.on_event(ev, clock.now_s());
+                        if imu && clock.now_s() >= earliest {
+                            break;
+                        }
+                    }
+                    None => return None,
+                },
+                _ = &mut sleep => break,
+            }
+        }
+        let now = clock.now_s();
+        let interval = self.last_tick_s.map_or(dt, |l| now - l);
+        if self.last_tick_s.is_some() {
+            self.jitter.push(interval - dt);
+        }
+        self.last_tick_s = Some(now);
+        Some((now, interval.clamp(0.5 * dt, 2.0 * dt)))
+    }
+
+    /// Timer ticks at k / LOOP_RATE_HZ (simulated clock, or lockstep);
+    /// returns the tick time (`None`: stop).
+    async fn wait_timer_tick(&mut self) -> Option<f64> {
+        let clock = self.clock.clone();
+        let t = self.k as f64 * self.dt;
+        let sleep = clock.sleep_until(t);
+        tokio::pin!(sleep);
+        let t_us = (t * 1e6).round() as u64;
+        loop {
+            tokio::select! {
+                biased;
+                _ = self.io.shutdown.changed() => return None,
+                ev = self.io.events.recv() => match ev {
+                    Some(ev) => self.st.on_event(ev, clock.now_s()),
+                    None => return None,
+                },
+                _ = &mut sleep => break,
+            }
+            // Lockstep resync: the board waits at an earlier tick than
+            // ours (it came up, or came back, after we passed it). Answer
+            // that tick with neutral so both sides meet again.
+            if self.st.board_rebooted {
+                // Stamps of the old boot mean nothing to the new one.
+                self.last_sent_us = None;
+            }
+            if self.config.lockstep
+                && self.st.connected
+                && let Some(m) = self.st.marker_us
+                && self.st.marker_loop_us().is_some_and(|ml| ml < t_us)
+                && self.last_sent_us.is_none_or(|s| s < m)
+            {
+                self.io.board.send_motors(m, 0.0, 0.0, None);
+                self.last_sent_us = Some(m);
+                self.report.resyncs += 1;
+            }
+        }
+        if !self.simulated {
+            self.jitter.push(clock.now_s() - t);
+        }
+        Some(t)
+    }
+
+    /// Lockstep: waits for everything the board sent up to `t` (its
+    /// end-of-tick marker); returns the tick's time and step, moved on
+    /// when the board waits at a later tick (`None`: stop).
+    async fn lockstep_barrier(&mut self, mut t: f64, mut tick_dt: f64) -> Option<(f64, f64)> {
+        if !(self.config.lockstep && self.st.connected) {
+            return Some((t, tick_dt));
+        }
+        let (clock, dt) = (self.clock.clone(), self.dt);
+        let target_us = (t * 1e6).round() as u64;
+        let deadline =
+            tokio::time::Instant::now() + Duration::from_secs_f64(self.config.barrier_timeout_s);
+        while self.st.connected && self.st.marker_loop_us().is_none_or(|m| m < target_us) {
+            tokio::select! {
+                biased;
+                _ = self.io.shutdown.changed() => return None,
+                ev = self.io.events.recv() => match ev {
+                    Some(ev) => self.st.on_event(ev, clock.now_s()),
+                    None => return None,
+                },
+                _ = tokio::time::sleep_until(deadline) => {
+                    self.report.barrier_misses += 1;
+                    break;
+                }
+            }
+        }
+        // The board ran on alone (it rebooted, or paused lockstep) and
+        // waits at a later tick: jump there instead of replaying the
+        // missed ticks with its newer samples (the estimator would see
+        // samples from after the tick it is asked about).
+        if let Some(m) = self.st.marker_loop_us()
+            && m as f64 > (t + 0.5 * dt) * 1e6
+        {
+            let k_board = (m as f64 * 1e-6 / dt).round() as u64;
+            if k_board > self.k {
+                self.report.resyncs += 1;
+                tick_dt = ((k_board - self.k) as f64 + 1.0) * dt;
+                tick_dt = tick_dt.min(2.0 * dt);
+                self.k = k_board;
+                t = self.k as f64 * dt;
+            }
+        }
+        Some((t, tick_dt))
+    }
+
+    /// Feeds the board events already queued to the estimator.
+    fn drain_events(&mut self) {
+        while let Ok(ev) = self.io.events.try_recv() {
+            self.st.on_event(ev, self.clock.now_s());
+        }
+    }
+
+    /// The board may drive the thrusters at `t`: connected, no fault,
+    /// handshake done, heard within FS_BOARD_TMO (range-checked by the
+    /// params table). Warns once when the handshake is 3 s late.
+    fn board_alive(&mut self, t: f64) -> bool {
+        let board_timeout_s = self
+            .io
+            .vehicle
+            .with(|v| v.params().failsafe.board_timeout_s);
+        let st = &mut self.st;
         if st.version.is_some() {
             st.handshake_wait_from_s = None;
         } else if st.connected
@@ -832,30 +950,43 @@ pub async fn run(
             );
             st.handshake_wait_from_s = None;
         }
-        let board_alive = st.connected
+        st.connected
             && !st.board_fault
             && st.handshake_ok()
-            && st.board_rx_s.is_some_and(|r| t - r <= board_timeout_s);
-        let (nav, nav_ok, estimate) = vehicle_health(&st.pipeline, t);
-        let collision = match &io.collisions {
+            && st.board_rx_s.is_some_and(|r| t - r <= board_timeout_s)
+    }
+
+    /// SITL: a shore contact since the last tick.
+    fn collided(&mut self) -> bool {
+        match &self.io.collisions {
             Some(c) => {
                 let n = c.load(Ordering::Relaxed);
-                let hit = n > collisions_seen;
-                collisions_seen = n;
+                let hit = n > self.collisions_seen;
+                self.collisions_seen = n;
                 hit
             }
             None => false,
-        };
+        }
+    }
+
+    /// Step 2: the vehicle sees this tick's situation (estimate, board,
+    /// last tick's controller signals, board texts) and says what to track;
+    /// changed gains go to the pipeline.
+    fn vehicle_tick(&mut self, t: f64) -> VehicleSays {
+        let board_alive = self.board_alive(t);
+        let (nav, nav_ok, estimate) = vehicle_health(&self.st.pipeline, t);
+        let collision = self.collided();
+        let (st, last) = (&mut self.st, self.last_signals);
         let obs = Observation {
             estimate,
             nav,
             board_alive,
-            thrust_n: last_thrust,
-            tracking_error_m: last_signals
+            thrust_n: self.last_thrust,
+            tracking_error_m: last
                 .filter(|o| !o.neutral)
                 .map(|o| o.control.tracking_error_m),
-            disturbance_n: last_signals.map(|o| o.disturbance_n),
-            hd_j: last_signals.filter(|o| !o.neutral).map(|o| o.control.hd_j),
+            disturbance_n: last.map(|o| o.disturbance_n),
+            hd_j: last.filter(|o| !o.neutral).map(|o| o.control.hd_j),
             collision,
             kill_switch: st.kill_switch.filter(|_| board_alive),
             battery: st.battery.filter(|_| board_alive).map(|b| Battery {
@@ -867,74 +998,85 @@ pub async fn run(
             gnss: st.last_gnss.map(|(g, at)| gnss_report(&g, t - at)),
         };
         let texts = std::mem::take(&mut st.texts);
-        let (reference, ident, manual, armed, mode, params_changed) = io.vehicle.with(|v| {
+        let (says, params_changed) = self.io.vehicle.with(|v| {
             for (sev, text) in &texts {
                 v.board_text(t, *sev, text);
             }
             v.observe(t, &obs);
             let changed = control_params_differ(v.params(), &st.pipeline_config.params);
             (
-                v.reference_at(t),
-                v.ident_command(),
-                v.manual_thrust(t),
-                v.armed(),
-                v.mode(),
+                VehicleSays {
+                    reference: v.reference_at(t),
+                    ident: v.ident_command(),
+                    manual: v.manual_thrust(t),
+                    armed: v.armed(),
+                    mode: v.mode(),
+                    board_alive,
+                    nav_ok,
+                },
                 changed.then(|| v.params().clone()),
             )
         });
-        // New gains rebuild the controller: applied at once, armed or not.
-        // The estimator and the disturbance estimate keep running
-        // (Pipeline::set_params).
-        if let Some(mut p) = params_changed {
-            if p.loop_rate_hz != config.rate_hz {
-                tracing::warn!(
-                    asked = p.loop_rate_hz,
-                    running = config.rate_hz,
-                    "LOOP_RATE_HZ takes effect at the next start"
+        if let Some(p) = params_changed {
+            self.apply_params(t, p);
+        }
+        says
+    }
+
+    /// New gains rebuild the controller: applied at once, armed or not.
+    /// The estimator and the disturbance estimate keep running
+    /// (Pipeline::set_params).
+    fn apply_params(&mut self, t: f64, mut p: autopilot::params::Params) {
+        let st = &mut self.st;
+        if p.loop_rate_hz != self.config.rate_hz {
+            tracing::warn!(
+                asked = p.loop_rate_hz,
+                running = self.config.rate_hz,
+                "LOOP_RATE_HZ takes effect at the next start"
+            );
+            p.loop_rate_hz = self.config.rate_hz;
+        }
+        let next = PipelineConfig {
+            params: p,
+            ..st.pipeline_config.clone()
+        };
+        match st.pipeline.set_params(next.params.clone()) {
+            Ok(()) => {
+                tracing::info!(
+                    t_s = t,
+                    "parameters changed: controller rebuilt, estimates kept"
                 );
-                p.loop_rate_hz = config.rate_hz;
+                st.pipeline_config = next;
             }
-            let next = PipelineConfig {
-                params: p,
-                ..st.pipeline_config.clone()
-            };
-            match st.pipeline.set_params(next.params.clone()) {
-                Ok(()) => {
-                    tracing::info!(
-                        t_s = t,
-                        "parameters changed: controller rebuilt, estimates kept"
-                    );
-                    st.pipeline_config = next;
-                }
-                Err(e) => {
-                    tracing::warn!(error = %e, "parameter change not applied to the pipeline");
-                    // Do not retry every tick: remember the refused set.
-                    st.pipeline_config.params = next.params;
-                }
+            Err(e) => {
+                tracing::warn!(error = %e, "parameter change not applied to the pipeline");
+                // Do not retry every tick: remember the refused set.
+                st.pipeline_config.params = next.params;
             }
         }
+    }
 
-        // 3. Control.
+    /// Step 3: the pipeline (closed loop on the reference, or open loop for
+    /// the manoeuvres and the joystick) and the neutral rules.
+    fn control(&mut self, t: f64, tick_dt: f64, s: &VehicleSays) -> (TickOutput, Command) {
+        let (board_alive, nav_ok) = (s.board_alive, s.nav_ok);
         let reference = if board_alive && nav_ok {
-            reference
+            s.reference
         } else {
             None
         };
         // Identification manoeuvres: open loop in thrust, under the same
         // board and estimate rules.
-        let ident = ident.filter(|_| board_alive && nav_ok);
+        let ident = s.ident.filter(|_| board_alive && nav_ok);
         // The joystick in MANUAL: open loop, needs the board only (MANUAL
         // is what is left when the estimate is not).
-        let manual = manual.filter(|_| board_alive && ident.is_none());
+        let manual = s.manual.filter(|_| board_alive && ident.is_none());
         let open_loop = ident.map(|c| [c.left_n, c.right_n]).or(manual);
         // Without a healthy estimate the pipeline goes neutral by itself.
+        let pipeline = &mut self.st.pipeline;
         let out = match open_loop {
-            Some([l, r]) => st
-                .pipeline
-                .tick_open_loop(t, tick_dt, StateSource::Estimator, l, r),
-            None => st
-                .pipeline
-                .tick(t, tick_dt, StateSource::Estimator, reference),
+            Some([l, r]) => pipeline.tick_open_loop(t, tick_dt, StateSource::Estimator, l, r),
+            None => pipeline.tick(t, tick_dt, StateSource::Estimator, reference),
         };
         let thrust = if let Some(m) = manual {
             // Open loop in thrust: what the joystick asks for, even without
@@ -945,93 +1087,126 @@ pub async fn run(
         } else {
             [out.left_n, out.right_n]
         };
+        (
+            out,
+            Command {
+                thrust,
+                reference,
+                ident,
+            },
+        )
+    }
 
-        // 4. To the board.
+    /// Step 4: the heartbeat (armed bit) when due, then the thrust command
+    /// stamped with the tick's board time.
+    fn write_command(&mut self, t: f64, thrust: [f64; 2], armed: bool) {
+        let st = &mut self.st;
         if st.connected {
-            let cl = thrust_to_command(thrust[0], config.thrust_fwd_max_n, config.thrust_rev_max_n);
-            let cr = thrust_to_command(thrust[1], config.thrust_fwd_max_n, config.thrust_rev_max_n);
+            let (fwd, rev) = (self.config.thrust_fwd_max_n, self.config.thrust_rev_max_n);
+            let cl = thrust_to_command(thrust[0], fwd, rev);
+            let cr = thrust_to_command(thrust[1], fwd, rev);
             // Heartbeat first: in lockstep the board steps as soon as the
             // command arrives, so the armed bit must already be there. Sent
             // once a second, and at once when the armed state changes.
-            if t >= next_heartbeat_s
-                || last_heartbeat_armed != Some(armed)
-                || !was_connected
+            if t >= self.next_heartbeat_s
+                || self.last_heartbeat_armed != Some(armed)
+                || !self.was_connected
                 || st.board_rebooted
             {
                 st.board_rebooted = false;
-                io.board.send_heartbeat(armed);
-                next_heartbeat_s = t + 1.0;
-                last_heartbeat_armed = Some(armed);
+                self.io.board.send_heartbeat(armed);
+                self.next_heartbeat_s = t + 1.0;
+                self.last_heartbeat_armed = Some(armed);
             }
             let stamp = st.time.board_time_us(t);
-            io.board
+            self.io
+                .board
                 .send_motors(stamp, cl, cr, st.last_imu_arrival.take());
-            last_sent_us = Some(stamp);
+            self.last_sent_us = Some(stamp);
         }
-        was_connected = st.connected;
-        compute.push(started.elapsed().as_secs_f64());
-        if compute.len() > SAMPLES_MAX {
-            compute.drain(..SAMPLES_MAX / 2);
-            jitter.drain(..jitter.len().min(SAMPLES_MAX / 2));
+        self.was_connected = st.connected;
+    }
+
+    /// The tick's compute time (bounded memory: the older half is dropped).
+    fn record_compute(&mut self, started: Instant) {
+        self.compute.push(started.elapsed().as_secs_f64());
+        if self.compute.len() > SAMPLES_MAX {
+            self.compute.drain(..SAMPLES_MAX / 2);
+            self.jitter.drain(..self.jitter.len().min(SAMPLES_MAX / 2));
         }
-        last_thrust = thrust;
-        last_signals = Some(out);
-        if let Some(log) = io.flight_log.as_mut() {
-            let raw = std::mem::take(&mut st.raw);
+    }
+
+    /// The flight-log row (and the tick's raw sensor samples).
+    fn log(&mut self, t: f64, out: &TickOutput, cmd: &Command, s: &VehicleSays) {
+        if let Some(log) = self.io.flight_log.as_mut() {
+            let raw = std::mem::take(&mut self.st.raw);
             log.log(flight_row(
                 t,
-                &st.pipeline,
-                &out,
-                thrust,
-                reference,
-                (mode, armed, ident.map_or("", |c| c.phase.name())),
+                &self.st.pipeline,
+                out,
+                cmd.thrust,
+                cmd.reference,
+                (s.mode, s.armed, cmd.ident.map_or("", |c| c.phase.name())),
                 &raw,
             ));
         } else {
-            st.raw = RawSamples::default();
+            self.st.raw = RawSamples::default();
         }
-        if let Some(s) = &io.status {
-            let _ = s.send(LoopStatus {
+    }
+
+    /// The tick for loggers and dashboards ([`LoopIo::status`]).
+    fn publish(&self, t: f64, out: &TickOutput, cmd: &Command, s: &VehicleSays) {
+        if let Some(tx) = &self.io.status {
+            let _ = tx.send(LoopStatus {
                 t_s: t,
-                output: out,
-                thrust_n: thrust,
-                board_alive,
-                nav_ok,
+                output: *out,
+                thrust_n: cmd.thrust,
+                board_alive: s.board_alive,
+                nav_ok: s.nav_ok,
             });
         }
-        report.ticks += 1;
-        k += 1;
+    }
+
+    /// Counts the tick and moves the schedule on.
+    fn next_tick(&mut self) {
+        self.report.ticks += 1;
+        self.k += 1;
         // Real time: if the loop fell a whole period behind, skip ticks instead of bursting.
-        if !simulated && !sensor_triggered {
-            let behind = (clock.now_s() / dt).floor() as u64;
-            if behind > k {
-                report.overruns += behind - k;
-                k = behind;
+        if !self.simulated && !self.sensor_triggered {
+            let behind = (self.clock.now_s() / self.dt).floor() as u64;
+            if behind > self.k {
+                self.report.overruns += behind - self.k;
+                self.k = behind;
             }
         }
     }
-    if let Some(log) = io.flight_log.take() {
-        report.flight_log_dropped = log.dropped();
-        report.flight_log_rows = log.finish();
+
+    /// Closes the flight log and fills in the report.
+    fn finish(mut self) -> LoopReport {
+        let mut report = std::mem::take(&mut self.report);
+        if let Some(log) = self.io.flight_log.take() {
+            report.flight_log_dropped = log.dropped();
+            report.flight_log_rows = log.finish();
+        }
+        report.board_resets = self.st.time.resets;
+        report.board_clock_skew_ppm = self.st.time.skew_ppm();
+        report.samples_out_of_order = self.st.out_of_order;
+        report.jitter_s = Percentiles::of(&self.jitter.iter().map(|x| x.abs()).collect::<Vec<_>>());
+        report.compute_s = Percentiles::of(&self.compute);
+        let wall = self.wall0.elapsed().as_secs_f64();
+        report.sim_speed = if wall > 0.0 {
+            (self.clock.now_s() - self.sim0) / wall
+        } else {
+            0.0
+        };
+        tracing::info!(
+            ticks = report.ticks,
+            barrier_misses = report.barrier_misses,
+            overruns = report.overruns,
+            "autopilot loop stopped"
+        );
+        report
     }
-    report.board_resets = st.time.resets;
-    report.board_clock_skew_ppm = st.time.skew_ppm();
-    report.samples_out_of_order = st.out_of_order;
-    report.jitter_s = Percentiles::of(&jitter.iter().map(|x| x.abs()).collect::<Vec<_>>());
-    report.compute_s = Percentiles::of(&compute);
-    let wall = wall0.elapsed().as_secs_f64();
-    report.sim_speed = if wall > 0.0 {
-        (clock.now_s() - sim0) / wall
-    } else {
-        0.0
-    };
-    tracing::info!(
-        ticks = report.ticks,
-        barrier_misses = report.barrier_misses,
-        overruns = report.overruns,
-        "autopilot loop stopped"
-    );
-    Ok(report)
 }
 
 #[cfg(test)]
