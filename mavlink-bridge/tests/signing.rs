@@ -93,7 +93,7 @@ async fn signed_server(
 
 #[tokio::test]
 async fn unsigned_arm_refused_signed_obeyed_replay_refused() {
-    let key = key_from_passphrase("harbour-test");
+    let key = key_from_passphrase("harbor-test");
     let (s, mut c, v) = signed_server(key, None).await;
     let mut gcs = Signer::new(key, 1);
 
@@ -138,7 +138,7 @@ async fn unsigned_arm_refused_signed_obeyed_replay_refused() {
 
 #[tokio::test]
 async fn everything_we_send_is_signed_with_the_key() {
-    let key = key_from_passphrase("harbour-test");
+    let key = key_from_passphrase("harbor-test");
     let (_s, mut c, _v) = signed_server(key, None).await;
     let mut check = Signer::new(key, 9);
     let mut seen = 0;

@@ -43,7 +43,7 @@ def next_heartbeat(gcs):
 
 
 def test_signed_link_refuses_unsigned_and_replayed_arm(tmp_path):
-    passphrase = "harbour-signing-test"
+    passphrase = "harbor-signing-test"
     keyfile = tmp_path / "mavlink-passphrase"
     keyfile.write_text(passphrase + "\n")
     keyfile.chmod(0o600)

@@ -323,6 +323,19 @@ enum Transport {
     },
 }
 
+/// The local address a udpout board link binds: loopback for a loopback
+/// board (the SITL emulator), so nothing off the machine can reach the
+/// board link; every interface otherwise.
+fn udp_out_bind(board: &SocketAddr) -> SocketAddr {
+    let ip: std::net::IpAddr = match (board.is_ipv4(), board.ip().is_loopback()) {
+        (true, true) => std::net::Ipv4Addr::LOCALHOST.into(),
+        (true, false) => std::net::Ipv4Addr::UNSPECIFIED.into(),
+        (false, true) => std::net::Ipv6Addr::LOCALHOST.into(),
+        (false, false) => std::net::Ipv6Addr::UNSPECIFIED.into(),
+    };
+    SocketAddr::new(ip, 0)
+}
+
 async fn open(addr: &BoardAddress) -> std::io::Result<Transport> {
     match addr {
         BoardAddress::Serial { path, baud } => {
@@ -337,10 +350,7 @@ async fn open(addr: &BoardAddress) -> std::io::Result<Transport> {
             Ok(Transport::Udp { sock, peer: None })
         }
         BoardAddress::UdpOut(a) => {
-            let bind: SocketAddr = if a.is_ipv4() { "0.0.0.0:0" } else { "[::]:0" }
-                .parse()
-                .map_err(std::io::Error::other)?;
-            let sock = tokio::net::UdpSocket::bind(bind).await?;
+            let sock = tokio::net::UdpSocket::bind(udp_out_bind(a)).await?;
             Ok(Transport::Udp {
                 sock,
                 peer: Some(*a),
@@ -614,6 +624,27 @@ fn to_event(frame: Frame, home: &GeoPoint, now: Instant, stats: &BoardStats) -> 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A udpout board link to 127.0.0.1 (SITL's emulator) binds 127.0.0.1,
+    /// not every interface.
+    #[tokio::test]
+    async fn udpout_to_a_loopback_board_binds_loopback() {
+        let board = tokio::net::UdpSocket::bind("127.0.0.1:0").await.unwrap();
+        let addr = BoardAddress::UdpOut(board.local_addr().unwrap());
+        let Transport::Udp { sock, peer } = open(&addr).await.expect("udpout opens") else {
+            panic!("a udpout board link is a UDP socket");
+        };
+        let local = sock.local_addr().unwrap();
+        assert!(
+            local.ip().is_loopback(),
+            "a udpout board link to 127.0.0.1 must not listen on every interface: bound {local}"
+        );
+        assert_eq!(peer, Some(board.local_addr().unwrap()));
+        let remote: SocketAddr = "192.0.2.7:14600".parse().unwrap();
+        assert!(udp_out_bind(&remote).ip().is_unspecified());
+        let v6: SocketAddr = "[::1]:14600".parse().unwrap();
+        assert!(udp_out_bind(&v6).ip().is_loopback());
+    }
 
     #[test]
     fn board_addresses_parse() {
