@@ -224,6 +224,7 @@ def run(args):
 
         check("telemetry draws the boat", live)
 
+
         before = http_json(f"{base}/api/trajectory")
 
         def upload():
@@ -307,6 +308,36 @@ def run(args):
             return None
 
         check("no JavaScript exceptions", no_exceptions)
+
+        def backfilled():
+            # Reopened once the vehicle has run a while, the page's plots
+            # must start where GET /api/telemetry/history starts (the last
+            # minute), not at the first live snapshot after opening.
+            def history_span():
+                h = http_json(f"{base}/api/telemetry/history")
+                return h if h and h[-1]["time_s"] - h[0]["time_s"] >= 3.0 else None
+
+            wait_for("3 s of telemetry history", history_span, args.timeout)
+            cdp.evaluate("window.__beforeReload = true")
+            cdp.call("Page.reload")
+            first = wait_for(
+                "points in the thrust plot of the reopened page",
+                lambda: cdp.evaluate(
+                    "(!window.__beforeReload && typeof plots !== 'undefined' && plots[1].data.length)"
+                    " ? plots[1].data[0].t : null"
+                ),
+                args.timeout,
+            )
+            hist = http_json(f"{base}/api/telemetry/history")
+            oldest, newest = hist[0]["time_s"], hist[-1]["time_s"]
+            if newest - first < 2.0 or first > oldest + 0.5:
+                raise Failure(
+                    f"the reopened page's plots start at t = {first:.1f} s, the history at {oldest:.1f} s"
+                    f" (now {newest:.1f} s): not backfilled"
+                )
+            return f"plots from t = {first:.1f} s, history {oldest:.1f} .. {newest:.1f} s"
+
+        check("plots backfill the last minute", backfilled)
 
         def screenshot():
             time.sleep(1.0)  # let the plots fill a little
