@@ -80,6 +80,30 @@ pub fn centre(scenario: usize, base: &Scenario) -> Draw {
     }
 }
 
+/// `n` runs of the vessel file's own boat in each scenario of `bases`
+/// (factors of one, the scenario's disturbance directions) with world seeds
+/// of their own stream, not the scenario's: what the choice among the
+/// search's candidates reads for "this boat", without fitting one seed's
+/// noise and gusts.
+pub fn centre_runs(n: usize, bases: &[&Scenario], seed: u64) -> Vec<Draw> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    // Streams 1-3 are the sets of [`draws`].
+    rng.set_stream(4);
+    bases
+        .iter()
+        .enumerate()
+        .flat_map(|(i, b)| {
+            let mut d = centre(i, b);
+            (0..n)
+                .map(|_| {
+                    d.seed = rng.random::<u32>() as u64;
+                    d.clone()
+                })
+                .collect::<Vec<_>>()
+        })
+        .collect()
+}
+
 /// The scenario `base` on the truth of draw `d` around `vessel`. The
 /// controller's nominal model (`pipeline.model`) is the vessel; only the
 /// world changes.

@@ -11,15 +11,20 @@
 //! the scenario's loop rate); a refused candidate costs +inf.
 //!
 //! Choice: CMA-ES's best individual on the optimisation draws overfits
-//! them (a p90 over a few draws is noisy), so the best of each generation
-//! (the [`FINALISTS`] best of them), with the shipped gains on the vessel
-//! when those pass the validation, are flown again on a third, fresh set
-//! of draws ([`draws::Set::Validation`], as many as `--runs`). Of those
-//! whose p90 over both sets is no worse than the shipped configuration's,
-//! the one with the lowest CG RMS on the vessel file's own boat (the best
+//! them (a p90 over a few draws is noisy), so the finalists are the
+//! [`FINALISTS`] best generation winners, the [`CENTRE_FINALISTS`]
+//! candidates that flew the vessel file's own boat best among those whose
+//! p90 was no worse than the shipped configuration's (every such candidate
+//! also flies that boat with [`CENTRE_RUNS`] world seeds of its own stream,
+//! [`draws::centre_runs`]), and the shipped gains on the vessel when those
+//! pass the validation. They are flown again on a third, fresh set of draws
+//! ([`draws::Set::Validation`], as many as `--runs`). Of those whose p90
+//! over both sets is no worse than the shipped configuration's, the one
+//! with the lowest mean CG RMS on the vessel file's own boat (the best
 //! estimate of the real one; the box is its uncertainty) is written; if
-//! none is, the one with the lowest p90. The held-out draws of the report
-//! are never used to choose.
+//! none is, the one with the lowest p90. The held-out draws of the report,
+//! and the scenario's own seed on the vessel's boat (the report's "centre"
+//! figure), are never used to choose.
 //!
 //! Deterministic for a seed: the draws are fixed before the search (common
 //! random numbers: every candidate flies the same draws), each run is a pure
@@ -38,6 +43,7 @@ pub mod knobs;
 mod report;
 
 use std::path::{Path, PathBuf};
+use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 
@@ -130,6 +136,11 @@ fn run_cost(s: &Scenario) -> f64 {
     }
 }
 
+/// Mean of `xs` (NaN when empty; +inf when any is).
+fn mean(xs: &[f64]) -> f64 {
+    xs.iter().sum::<f64>() / xs.len() as f64
+}
+
 /// p-th percentile (nearest rank) of `xs`; +inf counts as the largest.
 pub fn percentile(xs: &[f64], p: f64) -> f64 {
     if xs.is_empty() {
@@ -190,14 +201,18 @@ impl Problem {
         out
     }
 
-    /// The objective at coordinates `x`: p90 of the CG RMS on `draws`, +inf if refused.
-    fn cost(&self, x: &[f64], draws: &[Draw]) -> f64 {
+    /// The objective at coordinates `x`: p90 of the CG RMS on `draws`, +inf
+    /// if refused; with the configuration flown, if it was.
+    fn cost(&self, x: &[f64], draws: &[Draw]) -> (f64, Option<Vec<(VesselParams, Params)>>) {
         let values = knobs::values(self.knobs, &self.shipped, x);
         match self.params_at(&values) {
-            Ok(p) => percentile(&self.fly(&self.on_vessel(p), draws), 90.0),
+            Ok(p) => {
+                let config = self.on_vessel(p);
+                (percentile(&self.fly(&config, draws), 90.0), Some(config))
+            }
             Err(_) => {
                 self.refused.fetch_add(1, Ordering::Relaxed);
-                f64::INFINITY
+                (f64::INFINITY, None)
             }
         }
     }
@@ -305,6 +320,14 @@ fn problem(args: &TuneArgs, controller: ControllerKind) -> Result<Problem, CliEr
 /// How many of the generations' best sets are flown on the validation draws.
 pub const FINALISTS: usize = 4;
 
+/// How many of the sets that flew the vessel's own boat best, among those no
+/// less robust than the shipped configuration, join the finalists.
+pub const CENTRE_FINALISTS: usize = 4;
+
+/// World seeds the vessel file's own boat is flown with per scenario, for
+/// the choice ([`draws::centre_runs`]).
+pub const CENTRE_RUNS: usize = 4;
+
 /// Runs the search on `problem` (no file written); the progress bar is `bar`.
 pub fn search(problem: &Problem, args: &TuneArgs, bar: &ProgressBar) -> Result<Outcome, CliError> {
     let started = Instant::now();
@@ -341,7 +364,34 @@ pub fn search(problem: &Problem, args: &TuneArgs, bar: &ProgressBar) -> Result<O
     if let Some(p) = args.population {
         options = options.population_size(p);
     }
-    let objective = |x: &cmaes::DVector<f64>| problem.cost(x.as_slice(), &opt);
+    let centre_runs = draws::centre_runs(
+        CENTRE_RUNS,
+        &problem
+            .bases
+            .iter()
+            .map(|b| &b.scenario)
+            .collect::<Vec<_>>(),
+        args.seed,
+    );
+    // Every candidate at least as robust as the shipped configuration on the
+    // optimisation draws, with its mean CG RMS on the vessel file's own boat:
+    // the p90 alone says nothing about that boat, and the generations' best
+    // need not be good on it.
+    let robust_seen: Mutex<Vec<(Vec<f64>, f64)>> = Mutex::new(Vec::new());
+    let objective = |x: &cmaes::DVector<f64>| {
+        let (p90, config) = problem.cost(x.as_slice(), &opt);
+        if let Some(config) = config
+            && p90 <= shipped_p90
+        {
+            let centre = mean(&problem.fly(&config, &centre_runs));
+            let values = knobs::values(problem.knobs, &problem.shipped, x.as_slice());
+            robust_seen
+                .lock()
+                .unwrap_or_else(std::sync::PoisonError::into_inner)
+                .push((values, centre));
+        }
+        p90
+    };
     let mut cma = options
         .build(objective)
         .map_err(|e| CliError::Usage(format!("CMA-ES options: {e:?}")))?;
@@ -380,6 +430,31 @@ pub fn search(problem: &Problem, args: &TuneArgs, bar: &ProgressBar) -> Result<O
         }
         if finalists.len() == FINALISTS {
             break;
+        }
+    }
+    // Plus the CENTRE_FINALISTS robust ones that flew the vessel's own boat
+    // best (sorted by value, then by the values themselves: the order the
+    // threads pushed them in must not matter).
+    let mut seen = robust_seen
+        .into_inner()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
+    seen.sort_by(|a, b| {
+        a.1.total_cmp(&b.1).then_with(|| {
+            a.0.iter()
+                .zip(&b.0)
+                .map(|(x, y)| x.total_cmp(y))
+                .find(|o| o.is_ne())
+                .unwrap_or(std::cmp::Ordering::Equal)
+        })
+    });
+    let mut added = 0;
+    for (values, _) in seen {
+        if added == CENTRE_FINALISTS {
+            break;
+        }
+        if !finalists.contains(&values) {
+            finalists.push(values);
+            added += 1;
         }
     }
     if shipped_on_vessel.is_ok() && !finalists.contains(&problem.shipped) {
@@ -422,8 +497,7 @@ pub fn search(problem: &Problem, args: &TuneArgs, bar: &ProgressBar) -> Result<O
         let config = problem.on_vessel(params);
         let costs = problem.fly(&config, &both);
         let score = percentile(&costs, 90.0);
-        let centre = problem.fly(&config, &centres);
-        let centre = centre.iter().sum::<f64>() / centre.len().max(1) as f64;
+        let centre = mean(&problem.fly(&config, &centre_runs));
         if score.is_finite() {
             scored.push((values, percentile(&costs[..opt.len()], 90.0), score, centre));
         }
