@@ -21,7 +21,7 @@
 //! [`PeerTx`]. Receive errors are counted, logged and never end a task.
 
 use std::net::SocketAddr;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
@@ -181,19 +181,98 @@ pub enum PeerTx {
     /// A UDP socket and the peer's address (non-blocking send; a full
     /// socket buffer drops the datagram, as UDP would).
     Udp(Arc<UdpSocket>, SocketAddr),
-    /// A TCP writer task's queue (bounded; a slow client loses frames, never
-    /// blocks the service).
-    Stream(mpsc::Sender<Vec<u8>>),
+    /// A byte-stream writer task's queue (TCP, serial; bounded: a slow
+    /// client loses frames, never blocks the service).
+    Stream(StreamTx),
 }
 
 impl PeerTx {
-    /// Queues one frame; returns false when it was dropped.
-    pub fn send(&self, bytes: Vec<u8>) -> bool {
+    /// Queues one frame; returns false when it was dropped. A `droppable`
+    /// frame (periodic telemetry) also yields to the peer's byte limit.
+    pub fn send(&self, bytes: Vec<u8>, droppable: bool) -> bool {
         match self {
             PeerTx::Udp(sock, addr) => sock.try_send_to(&bytes, *addr).is_ok(),
-            PeerTx::Stream(tx) => tx.try_send(bytes).is_ok(),
+            PeerTx::Stream(tx) => tx.send(bytes, droppable),
         }
     }
+}
+
+/// Frames a TCP peer's writer queue holds at most.
+pub const STREAM_QUEUE_FRAMES: usize = 1024;
+
+/// Line time a serial peer's writer queue holds at most, s. A telemetry radio
+/// that stalls (a fade, a full air buffer) would otherwise collect seconds
+/// of stale telemetry that then arrives late, ahead of fresh frames;
+/// ArduPilot likewise sends a message only when the UART has room for it.
+pub const SERIAL_QUEUE_S: f64 = 0.25;
+
+/// The writer queue of one byte-stream peer, bounded in frames, and for
+/// periodic telemetry also in bytes (replies such as a parameter list may
+/// fill it past the byte limit: the ground station asked for them, and
+/// telemetry then waits until they are out).
+#[derive(Clone, Debug)]
+pub struct StreamTx {
+    tx: mpsc::Sender<Vec<u8>>,
+    /// Bytes queued and not yet written.
+    queued: Arc<AtomicUsize>,
+    /// Most bytes queued at once.
+    limit_bytes: usize,
+}
+
+impl StreamTx {
+    /// A queue of at most [`STREAM_QUEUE_FRAMES`] frames that takes
+    /// droppable ones only while it holds less than `limit_bytes`, and the
+    /// writer's end of it.
+    pub fn bounded(limit_bytes: usize) -> (Self, StreamRx) {
+        let (tx, rx) = mpsc::channel(STREAM_QUEUE_FRAMES);
+        let queued = Arc::new(AtomicUsize::new(0));
+        (
+            Self {
+                tx,
+                queued: queued.clone(),
+                limit_bytes,
+            },
+            StreamRx { rx, queued },
+        )
+    }
+
+    /// Queues one frame; false (dropped) when the queue is full in frames,
+    /// or in bytes for a `droppable` one.
+    pub fn send(&self, bytes: Vec<u8>, droppable: bool) -> bool {
+        let n = bytes.len();
+        let before = self.queued.fetch_add(n, Ordering::AcqRel);
+        if (droppable && before.saturating_add(n) > self.limit_bytes)
+            || self.tx.try_send(bytes).is_err()
+        {
+            self.queued.fetch_sub(n, Ordering::AcqRel);
+            return false;
+        }
+        true
+    }
+}
+
+/// The writer task's end of a [`StreamTx`].
+#[derive(Debug)]
+pub struct StreamRx {
+    rx: mpsc::Receiver<Vec<u8>>,
+    queued: Arc<AtomicUsize>,
+}
+
+impl StreamRx {
+    /// The next frame to write, or `None` when every sender is gone. Its
+    /// bytes stop counting against the limit once taken.
+    pub async fn recv(&mut self) -> Option<Vec<u8>> {
+        let b = self.rx.recv().await?;
+        self.queued.fetch_sub(b.len(), Ordering::AcqRel);
+        Some(b)
+    }
+}
+
+/// Byte limit of a serial peer's queue at `baud` (8N1: 10 bits a byte):
+/// [`SERIAL_QUEUE_S`] of line time, never less than one largest MAVLink 2
+/// frame (280 bytes).
+pub fn serial_queue_bytes(baud: u32) -> usize {
+    ((f64::from(baud) / 10.0 * SERIAL_QUEUE_S) as usize).max(280)
 }
 
 /// What links tell the service.
@@ -572,25 +651,27 @@ async fn udp_task(sock: Arc<UdpSocket>, fixed: Option<(SocketAddr, PeerId)>, ctx
 async fn tcp_peer(stream: TcpStream, description: String, ctx: LinkCtx) {
     let _ = stream.set_nodelay(true);
     let (rd, wr) = stream.into_split();
-    if let Some(reason) = stream_peer(rd, wr, description.clone(), &ctx).await {
+    if let Some(reason) = stream_peer(rd, wr, description.clone(), usize::MAX, &ctx).await {
         tracing::debug!("{description}: {reason}");
     }
 }
 
 /// One byte-stream peer (a TCP connection, an open serial port): announces
-/// it, runs a writer task and the read loop, then reports it gone. Returns
-/// why it ended, or `None` when the service is gone.
+/// it, runs a writer task (its queue at most `limit_bytes`) and the read
+/// loop, then reports it gone. Returns why it ended, or `None` when the
+/// service is gone.
 async fn stream_peer<R, W>(
     mut rd: R,
     mut wr: W,
     description: String,
+    limit_bytes: usize,
     ctx: &LinkCtx,
 ) -> Option<String>
 where
     R: tokio::io::AsyncRead + Unpin,
     W: tokio::io::AsyncWrite + Unpin + Send + 'static,
 {
-    let (tx, mut rx) = mpsc::channel::<Vec<u8>>(1024);
+    let (tx, mut rx) = StreamTx::bounded(limit_bytes);
     let peer = ctx.ids.next();
     if ctx
         .events
@@ -664,7 +745,8 @@ async fn serial_task(path: String, baud: u32, ctx: LinkCtx) {
                 failures = 0;
                 backoff = SERIAL_RETRY_MIN;
                 let (rd, wr) = tokio::io::split(port);
-                match stream_peer(rd, wr, format!("ground-station link {name}"), &ctx).await {
+                let description = format!("ground-station link {name}");
+                match stream_peer(rd, wr, description, serial_queue_bytes(baud), &ctx).await {
                     None => return,
                     Some(reason) => tracing::warn!(
                         "ground-station link {name} lost ({reason}); reopening the port"
@@ -707,6 +789,77 @@ mod tests {
         );
         assert!("udpin:localhost:14551".parse::<Endpoint>().is_ok());
         assert!("tcpout:[::1]:5760".parse::<Endpoint>().is_ok());
+    }
+
+    #[test]
+    fn a_serial_queue_holds_a_quarter_second_of_line_time() {
+        // 57600 baud: 5760 bytes/s, 1440 bytes in 0.25 s; never below one frame.
+        assert_eq!(serial_queue_bytes(57_600), 1440);
+        assert_eq!(serial_queue_bytes(1200), 280);
+        let (tx, _rx) = StreamTx::bounded(1000);
+        let accepted = (0..20).filter(|_| tx.send(vec![0; 100], true)).count();
+        assert_eq!(accepted, 10, "1000 bytes of 100-byte telemetry frames");
+        // A reply (a parameter the ground station asked for) still goes in.
+        assert!(tx.send(vec![0; 100], false));
+        assert!(!tx.send(vec![0; 100], true), "telemetry waits behind it");
+    }
+
+    /// A stalled serial peer (nothing reads the other end): what the
+    /// service can queue is bounded by the byte limit plus what the device
+    /// and the writer hold, so a radio that comes back gets fresh frames,
+    /// not seconds of old ones; once it reads again, frames are taken again.
+    #[tokio::test]
+    async fn a_stalled_stream_peer_queues_at_most_its_byte_limit() {
+        const DEVICE_BUFFER: usize = 512;
+        const LIMIT: usize = 1440;
+        let (ev_tx, mut ev_rx) = mpsc::channel(16);
+        let ctx = LinkCtx {
+            events: ev_tx,
+            stats: Arc::default(),
+            ids: Arc::default(),
+        };
+        let (ours, mut theirs) = tokio::io::duplex(DEVICE_BUFFER);
+        let (rd, wr) = tokio::io::split(ours);
+        let task =
+            tokio::spawn(
+                async move { stream_peer(rd, wr, "stalled radio".into(), LIMIT, &ctx).await },
+            );
+        let Some(LinkEvent::Connected { tx, .. }) = ev_rx.recv().await else {
+            panic!("no Connected event");
+        };
+        let frame = vec![0x55u8; 40];
+        let mut accepted = 0usize;
+        // Two seconds of 57600-baud telemetry (~290 frames of 40 bytes),
+        // yielding so the writer runs as far as the device lets it.
+        for _ in 0..290 {
+            if tx.send(frame.clone(), true) {
+                accepted += frame.len();
+            }
+            tokio::task::yield_now().await;
+        }
+        assert!(
+            accepted <= LIMIT + DEVICE_BUFFER + 280,
+            "{accepted} bytes accepted by a stalled link"
+        );
+        assert!(
+            accepted >= LIMIT,
+            "the queue fills before it drops: {accepted}"
+        );
+        // The radio reads again: the backlog drains and new frames are taken.
+        let mut sink = vec![0u8; 4096];
+        let mut drained = 0;
+        while drained < accepted {
+            drained += tokio::io::AsyncReadExt::read(&mut theirs, &mut sink)
+                .await
+                .unwrap();
+        }
+        assert_eq!(drained, accepted, "every accepted byte is written once");
+        assert!(
+            tx.send(frame.clone(), true),
+            "a drained queue takes frames again"
+        );
+        drop(theirs);
+        task.abort();
     }
 
     #[tokio::test]

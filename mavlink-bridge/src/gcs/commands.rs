@@ -109,6 +109,7 @@ impl Service {
                 extra_crc: COMMAND_ACK_DATA::EXTRA_CRC,
                 payload: command_ack_payload(command, res, frame.system_id, frame.component_id),
             },
+            stream: false,
         }
     }
 

@@ -86,6 +86,10 @@ pub struct Out {
     pub dest: Dest,
     /// Content.
     pub payload: Payload,
+    /// A periodic telemetry stream's message: a link short of line time (a
+    /// serial radio) drops it rather than queue it behind stale ones.
+    /// Replies, heartbeats and announcements are never dropped for that.
+    pub stream: bool,
 }
 
 impl Out {
@@ -93,12 +97,14 @@ impl Out {
         Out {
             dest: Dest::Peer(peer),
             payload: Payload::Msg(Box::new(msg)),
+            stream: false,
         }
     }
     fn all(msg: MavMessage) -> Out {
         Out {
             dest: Dest::All,
             payload: Payload::Msg(Box::new(msg)),
+            stream: false,
         }
     }
 
@@ -404,7 +410,10 @@ impl Service {
                         .entry(id)
                         .or_insert_with(|| self.stream_message(now_s, id)),
                 };
-                out.extend(msgs.iter().map(|m| Out::to(peer, m.clone())));
+                out.extend(msgs.iter().map(|m| Out {
+                    stream: true,
+                    ..Out::to(peer, m.clone())
+                }));
             }
         }
         out

@@ -509,7 +509,7 @@ impl Sender {
                     tap(Direction::Sent, &bytes);
                     tapped = true;
                 }
-                if !peer.tx.send(bytes) {
+                if !peer.tx.send(bytes, o.stream) {
                     self.stats.count_tx_drop();
                 }
             }
@@ -652,7 +652,7 @@ async fn run(
                         // once so the client need not wait a second.
                         let now = clock();
                         service.peer_connected(now, peer);
-                        let hb = Out { dest: Dest::Peer(peer), payload: Payload::Msg(Box::new(service.heartbeat())) };
+                        let hb = Out { dest: Dest::Peer(peer), payload: Payload::Msg(Box::new(service.heartbeat())), stream: false };
                         sender.send(vec![hb], service.system_id());
                     }
                     LinkEvent::Disconnected { peer } => {
