@@ -89,8 +89,14 @@ pub mod ix {
     pub const D23: usize = 16;
     /// Yaw moment per sway velocity d32 (not a nominal-model field).
     pub const D32: usize = 17;
+    /// Mean wind force, north (earth-fixed; not a nominal-model field).
+    pub const WN: usize = 18;
+    /// Mean wind force, east.
+    pub const WE: usize = 19;
+    /// Wind's yaw moment arm: yaw moment per body sway wind force.
+    pub const WARM: usize = 20;
     /// Number of parameters.
-    pub const N: usize = 18;
+    pub const N: usize = 21;
 }
 
 /// How a parameter is mapped to the optimiser's variable and judged.
@@ -106,8 +112,9 @@ pub enum Kind {
     Current,
     /// Thrust deadband, N: p = p0 exp(theta) (p0 > 0), judged by its absolute CI.
     Deadband,
-    /// Sway-yaw coupling (m23, d23, d32): p = 10 theta. Fitted so that the
-    /// diagonal terms do not absorb it; not judged (the nominal model has none).
+    /// Sway-yaw coupling (m23, d23, d32) and the mean wind force (north,
+    /// east, yaw arm): p = 10 theta. Fitted so that the diagonal terms do
+    /// not absorb them; not judged (the nominal model has none).
     Coupling,
 }
 
@@ -254,6 +261,27 @@ pub const PARAMS: [ParamDef; ix::N] = [
         kind: Kind::Coupling,
         remedy: "too little sway and yaw together; run turning circles",
     },
+    ParamDef {
+        short: "wind_north",
+        field: "wind_north_n",
+        unit: "N",
+        kind: Kind::Coupling,
+        remedy: "too little change of heading; run turning circles",
+    },
+    ParamDef {
+        short: "wind_east",
+        field: "wind_east_n",
+        unit: "N",
+        kind: Kind::Coupling,
+        remedy: "too little change of heading; run turning circles",
+    },
+    ParamDef {
+        short: "wind_yaw_arm",
+        field: "wind_yaw_arm_m",
+        unit: "m",
+        kind: Kind::Coupling,
+        remedy: "too little change of heading; run turning circles",
+    },
 ];
 
 /// Finds a parameter by short or field name.
@@ -328,6 +356,10 @@ impl FitSetup {
                 // Deadband start: 2 N, an ESC's typical neutral band (its
                 // log mapping cannot start at 0).
                 2.0,
+                // Couplings, then the wind (force north, east, yaw arm).
+                0.0,
+                0.0,
+                0.0,
                 0.0,
                 0.0,
                 0.0,
@@ -481,6 +513,24 @@ impl Fit {
 /// leave the data whatever the parameters.
 pub const WINDOW_S: f64 = 3.0;
 
+/// Sample indices where [`predict`]'s windows start (0 first, then one every
+/// [`WINDOW_S`]).
+pub fn window_starts(seg: &Segment) -> Vec<usize> {
+    let mut starts = Vec::new();
+    let Some(&t0) = seg.t_s.first() else {
+        return starts;
+    };
+    starts.push(0);
+    let mut window_start = t0;
+    for k in 0..seg.len().saturating_sub(1) {
+        if k > 0 && seg.t_s[k] - window_start >= WINDOW_S - 1e-9 {
+            window_start = seg.t_s[k];
+            starts.push(k);
+        }
+    }
+    starts
+}
+
 /// Simulates the model with parameters `p` over `seg`, the hull state
 /// restarted from the log every [`WINDOW_S`]; returns the predicted
 /// over-ground body velocity at every sample (logged at each restart).
@@ -489,6 +539,19 @@ pub fn predict(
     spacing_m: f64,
     limits_n: [f64; 2],
     seg: &Segment,
+) -> Vec<[f64; 3]> {
+    let starts: Vec<[f64; 3]> = window_starts(seg).iter().map(|&k| seg.nu[k]).collect();
+    predict_from(p, spacing_m, limits_n, seg, &starts)
+}
+
+/// [`predict`] with each window's starting over-ground velocity given
+/// (`starts[w]` for the w-th of [`window_starts`]) instead of read off the log.
+pub fn predict_from(
+    p: &[f64; ix::N],
+    spacing_m: f64,
+    limits_n: [f64; 2],
+    seg: &Segment,
+    starts: &[[f64; 3]],
 ) -> Vec<[f64; 3]> {
     let n = seg.len();
     let mut out = Vec::with_capacity(n);
@@ -528,12 +591,19 @@ pub fn predict(
     // M nu_r_dot = tau - C(nu_r) nu_r - D(nu_r) nu_r (eqs. 6-9, 10.138),
     // with the sway-yaw couplings of Fossen's symmetric 3-DOF model (2021,
     // ch. 6): C(nu) nu = [-(m22 v + m23 r) r, m11 u r, (m22 v + m23 r) u - m11 u v].
-    let f = |x: [f64; 3], fl: f64, fr: f64| -> [f64; 3] {
+    // Mean wind: an earth-fixed force, in the body frame at heading psi,
+    // with a yaw moment of arm x sway force (as the plant's wind load).
+    let wind = |psi: f64| -> [f64; 3] {
+        let (s, c) = psi.sin_cos();
+        let fy = -s * p[ix::WN] + c * p[ix::WE];
+        [c * p[ix::WN] + s * p[ix::WE], fy, p[ix::WARM] * fy]
+    };
+    let f = |x: [f64; 3], fl: f64, fr: f64, w: [f64; 3]| -> [f64; 3] {
         let [u, v, r] = x;
-        let tu = fl + fr;
-        let tr = half_b * (fl - fr);
+        let tu = fl + fr + w[0];
+        let tr = half_b * (fl - fr) + w[2];
         let sway_momentum = m22 * v + m23 * r;
-        let fy = -m11 * u * r - (d22 + q22 * v.abs()) * v - d23 * r;
+        let fy = -m11 * u * r - (d22 + q22 * v.abs()) * v - d23 * r + w[1];
         let fn_ = tr - (sway_momentum - m11 * v) * u - (d33 + q33 * r.abs()) * r - d32 * v;
         [
             (tu + sway_momentum * r - (d11 + q11 * u.abs()) * u) / m11,
@@ -542,15 +612,18 @@ pub fn predict(
         ]
     };
     let nc0 = current(seg.psi_rad[0]);
-    let mut x = [seg.nu[0][0] - nc0[0], seg.nu[0][1] - nc0[1], seg.nu[0][2]];
+    let mut x = [starts[0][0] - nc0[0], starts[0][1] - nc0[1], starts[0][2]];
     let mut thrust = [kl * curve(seg.cmd_n[0][0]), kr * curve(seg.cmd_n[0][1])];
-    out.push(seg.nu[0]);
+    out.push(starts[0]);
     let mut window_start = seg.t_s[0];
+    let mut w = 0;
     for k in 0..n - 1 {
-        if seg.t_s[k] - window_start >= WINDOW_S - 1e-9 {
+        if k > 0 && seg.t_s[k] - window_start >= WINDOW_S - 1e-9 {
             window_start = seg.t_s[k];
+            w += 1;
             let c = current(seg.psi_rad[k]);
-            x = [seg.nu[k][0] - c[0], seg.nu[k][1] - c[1], seg.nu[k][2]];
+            let s = starts[w];
+            x = [s[0] - c[0], s[1] - c[1], s[2]];
         }
         let h = seg.t_s[k + 1] - seg.t_s[k];
         let target = [kl * curve(seg.cmd_n[k][0]), kr * curve(seg.cmd_n[k][1])];
@@ -567,13 +640,16 @@ pub fn predict(
         let f0 = lag(0.0);
         let fm = lag(h / 2.0);
         let f1 = lag(h);
-        let k1 = f(x, f0[0], f0[1]);
+        // The logged heading at the start of the hold (the wind turns slowly
+        // in the body frame against the 0.02 s step).
+        let wk = wind(seg.psi_rad[k]);
+        let k1 = f(x, f0[0], f0[1], wk);
         let xm = [
             x[0] + h / 2.0 * k1[0],
             x[1] + h / 2.0 * k1[1],
             x[2] + h / 2.0 * k1[2],
         ];
-        let k2 = f(xm, fm[0], fm[1]);
+        let k2 = f(xm, fm[0], fm[1], wk);
         for i in 0..3 {
             x[i] += h * k2[i];
             x[i] = if x[i].is_finite() {
@@ -598,6 +674,9 @@ struct Problem<'a> {
     weight: [f64; 3],
     theta: DVector<f64>,
     rows: usize,
+    /// Each segment's window starting states ([`predict_from`]), fitted
+    /// between the parameter passes ([`Problem::fit_starts`]).
+    starts: Vec<Vec<[f64; 3]>>,
 }
 
 impl Problem<'_> {
@@ -638,8 +717,8 @@ impl Problem<'_> {
                 r.push(QUAD_BARRIER * (p[i] / 10.0).min(0.0));
             }
         }
-        for seg in self.data {
-            let pred = predict(&p, self.setup.spacing_m, self.setup.limits_n, seg);
+        for (seg, starts) in self.data.iter().zip(&self.starts) {
+            let pred = predict_from(&p, self.setup.spacing_m, self.setup.limits_n, seg, starts);
             for k in 1..seg.len() {
                 for c in 0..3 {
                     r.push(self.weight[c] * (pred[k][c] - seg.nu[k][c]));
@@ -647,6 +726,78 @@ impl Problem<'_> {
             }
         }
         DVector::from_vec(r)
+    }
+}
+
+impl Problem<'_> {
+    /// Fits every window's starting over-ground velocity to the window's
+    /// samples with the current parameters: [`START_STEPS`] Gauss-Newton
+    /// steps. Windows do not interact (the hull state restarts in each; the
+    /// thrust lag does not depend on it), so one simulation per velocity
+    /// component, with that component of every start moved at once, gives
+    /// each window's 3x3 normal equations.
+    fn fit_starts(&mut self) {
+        const H: f64 = 1e-4;
+        let p = self.params(&self.theta);
+        let (spacing, limits) = (self.setup.spacing_m, self.setup.limits_n);
+        for (seg, starts) in self.data.iter().zip(self.starts.iter_mut()) {
+            let ws = window_starts(seg);
+            if ws.is_empty() {
+                continue;
+            }
+            for _ in 0..START_STEPS {
+                let base = predict_from(&p, spacing, limits, seg, starts);
+                let moved: Vec<Vec<[f64; 3]>> = (0..3)
+                    .map(|c| {
+                        let mut st = starts.clone();
+                        for x in &mut st {
+                            x[c] += H;
+                        }
+                        predict_from(&p, spacing, limits, seg, &st)
+                    })
+                    .collect();
+                let mut jtj = vec![lm_na::Matrix3::<f64>::zeros(); ws.len()];
+                let mut jtr = vec![lm_na::Vector3::<f64>::zeros(); ws.len()];
+                let mut w = 0;
+                // Sample k belongs to the window that simulated it:
+                // ws[w] < k <= ws[w + 1].
+                for k in 1..seg.len() {
+                    while w + 1 < ws.len() && k > ws[w + 1] {
+                        w += 1;
+                    }
+                    for ch in 0..3 {
+                        let wt = self.weight[ch];
+                        let r = wt * (base[k][ch] - seg.nu[k][ch]);
+                        let j = lm_na::Vector3::from_fn(|c, _| {
+                            wt * (moved[c][k][ch] - base[k][ch]) / H
+                        });
+                        jtj[w] += j * j.transpose();
+                        jtr[w] += j * r;
+                    }
+                }
+                for (w, x) in starts.iter_mut().enumerate() {
+                    // The logged sample is a measurement of the start too,
+                    // with the channel's scatter (1 / weight): one more
+                    // residual row per component, so a window whose samples
+                    // say little (or carry an unmodelled gust) stays near it.
+                    let logged = seg.nu[ws[w]];
+                    let mut a = jtj[w];
+                    let mut g = jtr[w];
+                    for c in 0..3 {
+                        let wt2 = self.weight[c] * self.weight[c];
+                        a[(c, c)] += wt2;
+                        g[c] += wt2 * (x[c] - logged[c]);
+                    }
+                    if let Some(dx) = a.cholesky().map(|ch| ch.solve(&g)) {
+                        for c in 0..3 {
+                            if dx[c].is_finite() {
+                                x[c] -= dx[c];
+                            }
+                        }
+                    }
+                }
+            }
+        }
     }
 }
 
@@ -727,8 +878,23 @@ fn correlation_time(r: &[f64]) -> f64 {
     tau
 }
 
-/// Fits the free parameters of `setup` to the segments. Two passes: the
-/// second reweights each velocity channel by its residual RMS from the first.
+/// Passes of the parameter fit: after each, every velocity channel is
+/// reweighted by its residual RMS and the windows' starting states are
+/// fitted again ([`Problem::fit_starts`]).
+const FIT_PASSES: usize = 16;
+
+/// Gauss-Newton steps of each window-start fit.
+const START_STEPS: usize = 3;
+
+/// Fits the free parameters of `setup` to the segments, in [`FIT_PASSES`]
+/// passes: the first with the windows started from the logged estimate,
+/// each later one reweighting every velocity channel by its residual RMS
+/// and first fitting each window's starting state to that window (multiple
+/// shooting). A restart from one logged sample carries that sample's noise
+/// (the estimator's u and v scatter about 1 cm/s) through its window, an
+/// error in the regressor that biases least squares: on light, weakly
+/// damped yaw axes m33 and d33 came out 13-19 % high and the lag 17 % low,
+/// and all were within 4 % when the truth's u and v were logged instead.
 pub fn fit(data: &[Segment], setup: &FitSetup) -> Fit {
     let gauge = setup.scale_gauge();
     let free: Vec<usize> = (0..ix::N)
@@ -753,9 +919,19 @@ pub fn fit(data: &[Segment], setup: &FitSetup) -> Fit {
         weight: [20.0, 20.0, 20.0],
         theta: theta0,
         rows,
+        starts: data
+            .iter()
+            .map(|seg| window_starts(seg).iter().map(|&k| seg.nu[k]).collect())
+            .collect(),
     };
     let mut evaluations = 0;
-    for _pass in 0..2 {
+    for pass in 0..FIT_PASSES {
+        if pass > 0 {
+            // Multiple shooting: the windows' starting states are fitted to
+            // their windows with the parameters of the pass before, rather
+            // than read off one noisy logged sample each.
+            problem.fit_starts();
+        }
         let (solved, report) = LevenbergMarquardt::new()
             .with_ftol(1e-7)
             .with_xtol(1e-6)

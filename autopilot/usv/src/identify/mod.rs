@@ -242,7 +242,7 @@ pub fn vessel_toml(fit: &Fit, vessel: &VesselParams, logs: &[PathBuf]) -> Result
     }
     let _ = writeln!(
         s,
-        "# thrust_scale_*, thrust_deadband_n, current_* and the couplings m23, d23, d32 are not vessel fields: the controller's disturbance observer takes them up."
+        "# thrust_scale_*, thrust_deadband_n, current_*, the couplings m23, d23, d32 and the wind_* are not vessel fields: the controller's disturbance observer takes them up."
     );
     s.push_str(&body);
     Ok(s)

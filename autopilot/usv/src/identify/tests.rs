@@ -234,7 +234,7 @@ fn identifies_a_truth_boat_40_percent_off_from_the_estimate() {
 }
 
 #[test]
-#[ignore = "six more truth points, ~2 min in a debug build; today points A (m33 +13 %), 4 (m33 +19 %, d33 +22 %) and 5 (lag -17 %) miss the floor"]
+#[ignore = "six more truth points, ~1 min in a release build (minutes in debug); all meet the floor, point 4 nearest (d22 +15.6 %, d33 +8.6 %)"]
 fn identifies_truth_boats_across_the_box() {
     let points: [(&str, Truth); 6] = [
         ("point A", [1.4, 1.35, 0.65, 0.7, 1.4, 1.3, 1.4]),
