@@ -615,11 +615,11 @@ pub fn predict_from(
     let mut x = [starts[0][0] - nc0[0], starts[0][1] - nc0[1], starts[0][2]];
     let mut thrust = [kl * curve(seg.cmd_n[0][0]), kr * curve(seg.cmd_n[0][1])];
     out.push(starts[0]);
-    let mut window_start = seg.t_s[0];
+    // One rule for where windows start: the one fit_starts fits them by.
+    let ws = window_starts(seg);
     let mut w = 0;
     for k in 0..n - 1 {
-        if k > 0 && seg.t_s[k] - window_start >= WINDOW_S - 1e-9 {
-            window_start = seg.t_s[k];
+        if ws.get(w + 1) == Some(&k) {
             w += 1;
             let c = current(seg.psi_rad[k]);
             let s = starts[w];

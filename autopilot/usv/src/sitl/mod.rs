@@ -25,8 +25,8 @@ use tokio::sync::watch;
 
 pub use run::run_real;
 use session::{
-    ParamSaver, build_vehicle, cfg_err, data_dir, endpoints, flight_log, http_address, loop_config,
-    param_file_path, parse_http, pipeline_config, print_signing, report_timing, runtime_with,
+    ParamSaver, RunFiles, build_vehicle, cfg_err, data_dir, flight_log, http_address, loop_config,
+    open_run, parse_http, pipeline_config, print_signing, report_timing, runtime_with,
     shutdown_on_signal, spawn_param_saver, start_gcs, start_http,
 };
 
@@ -35,11 +35,11 @@ use crate::board_emulator::{self, EmulatorConfig, EmulatorTransport, TruthRow};
 use crate::clock::{Clock, WallClock};
 use crate::config::{BoardLinkKind, UsvConfig, parse_home};
 use crate::gcs_tlog::GcsTlogServer;
-use crate::logging::{self, TruthCsv};
+use crate::logging::TruthCsv;
 use crate::param_file;
 use crate::realtime::Realtime;
 use crate::runtime::{self, LoopIo, LoopReport};
-use crate::signing_key::{self, SigningKey};
+use crate::signing_key::SigningKey;
 use crate::sim::CliError;
 
 /// Home when neither `--home` nor `[sitl] home` is given: the Aussenalster,
@@ -415,15 +415,12 @@ async fn sitl_main(args: &SitlArgs, realtime: Arc<Realtime>) -> Result<(), CliEr
         Some(h) => parse_home(h).map_err(cfg_err)?,
         None => cfg.sitl.home.unwrap_or(DEFAULT_HOME),
     };
-    let runs_base = PathBuf::from("runs");
-    let run_dir = logging::create_run_dir(cfg.log.run_dir.as_deref(), &runs_base)
-        .map_err(|e| CliError::Io(e.to_string()))?;
-    logging::init_tracing(Some(&run_dir));
-    let param_path = param_file_path(&cfg, &run_dir, &runs_base);
-    let gcs = endpoints(&args.gcs, &cfg);
-    let signing = signing_key::resolve(args.signing_key.as_deref(), &cfg, data_dir(&param_path))?;
-    // Before anything starts: an unsigned non-loopback link is a usage error.
-    signing_key::refuse_unsigned(&gcs, signing.as_ref())?;
+    let RunFiles {
+        run_dir,
+        param_path,
+        gcs,
+        signing,
+    } = open_run(&cfg, &args.gcs, args.signing_key.as_deref())?;
     let lockstep = cfg.sitl.lockstep;
     let opts = SitlOptions {
         cfg,

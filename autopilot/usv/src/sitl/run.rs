@@ -1,7 +1,7 @@
 //! `usv run`: the autopilot on real hardware, on the wall clock, with the
 //! board on a serial port or UDP.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::Arc;
 
 use autopilot::geo::GeoPoint;
@@ -9,18 +9,16 @@ use mavlink_bridge::board::{BoardAddress, BoardLink, BoardLinkConfig};
 use physics::ShoreMap;
 
 use super::session::{
-    build_vehicle, cfg_err, data_dir, endpoints, flight_log, http_address, loop_config,
-    param_file_path, parse_http, pipeline_config, print_signing, report_timing, runtime_with,
-    shutdown_on_signal, spawn_param_saver, start_gcs, start_http,
+    RunFiles, build_vehicle, cfg_err, data_dir, flight_log, http_address, loop_config, open_run,
+    parse_http, pipeline_config, print_signing, report_timing, runtime_with, shutdown_on_signal,
+    spawn_param_saver, start_gcs, start_http,
 };
 use crate::RunArgs;
 use crate::clock::{Clock, WallClock};
 use crate::config::UsvConfig;
-use crate::logging;
 use crate::param_file;
 use crate::realtime::Realtime;
 use crate::runtime::{self, LoopIo};
-use crate::signing_key;
 use crate::sim::CliError;
 
 /// `usv run`.
@@ -46,14 +44,12 @@ async fn run_main(args: &RunArgs, realtime: Arc<Realtime>) -> Result<(), CliErro
         .board
         .parse()
         .map_err(|e| CliError::Usage(format!("--board: {e}")))?;
-    let runs_base = PathBuf::from("runs");
-    let run_dir = logging::create_run_dir(cfg.log.run_dir.as_deref(), &runs_base)
-        .map_err(|e| CliError::Io(e.to_string()))?;
-    logging::init_tracing(Some(&run_dir));
-    let param_path = param_file_path(&cfg, &run_dir, &runs_base);
-    let eps = endpoints(&args.gcs, &cfg);
-    let signing = signing_key::resolve(args.signing_key.as_deref(), &cfg, data_dir(&param_path))?;
-    signing_key::refuse_unsigned(&eps, signing.as_ref())?;
+    let RunFiles {
+        run_dir,
+        param_path,
+        gcs: eps,
+        signing,
+    } = open_run(&cfg, &args.gcs, args.signing_key.as_deref())?;
     let home = match cfg.sitl.home {
         Some(h) => h,
         None => {

@@ -249,6 +249,43 @@ impl ParamSaver {
     }
 }
 
+/// What `usv sitl` and `usv run` set up before anything starts.
+pub(super) struct RunFiles {
+    /// The run folder (the log goes into it from now on).
+    pub run_dir: PathBuf,
+    /// The parameter file.
+    pub param_path: PathBuf,
+    /// Ground-station endpoints (`--gcs`, else the config's, else the default).
+    pub gcs: Vec<String>,
+    /// The MAVLink signing key, if any.
+    pub signing: Option<SigningKey>,
+}
+
+/// Creates the run folder under `runs/` (or the config's), logs into it,
+/// finds the parameter file, the ground-station endpoints and the signing
+/// key; an unsigned non-loopback endpoint is a usage error here, before
+/// anything starts.
+pub(super) fn open_run(
+    cfg: &UsvConfig,
+    gcs_flags: &[String],
+    signing_flag: Option<&Path>,
+) -> Result<RunFiles, CliError> {
+    let runs_base = PathBuf::from("runs");
+    let run_dir = logging::create_run_dir(cfg.log.run_dir.as_deref(), &runs_base)
+        .map_err(|e| CliError::Io(e.to_string()))?;
+    logging::init_tracing(Some(&run_dir));
+    let param_path = param_file_path(cfg, &run_dir, &runs_base);
+    let gcs = endpoints(gcs_flags, cfg);
+    let signing = signing_key::resolve(signing_flag, cfg, data_dir(&param_path))?;
+    signing_key::refuse_unsigned(&gcs, signing.as_ref())?;
+    Ok(RunFiles {
+        run_dir,
+        param_path,
+        gcs,
+        signing,
+    })
+}
+
 pub(super) fn endpoints(cli: &[String], cfg: &UsvConfig) -> Vec<String> {
     if !cli.is_empty() {
         cli.to_vec()
