@@ -7,7 +7,11 @@
 //!    coast at zero thrust (d11, the quadratic surge damping, thruster lag);
 //! 2. turning circles, starboard then port, `IDENT_TURN_T` each, at
 //!    `IDENT_ZZ_THR` mean thrust and `IDENT_ZZ_DIFF` differential (yaw,
-//!    sway from the turn);
+//!    sway from the turn), then both again with the outer thruster at its
+//!    full forward thrust and the same differential: sway and yaw rate at two
+//!    speeds keep the linear and quadratic dampings apart (with one speed
+//!    the fit trades one for the other, d22 up to +20 %, and a heavily damped
+//!    light hull barely sways at all);
 //! 3. a zig-zag (20/20 by default): a straight approach of `IDENT_STEP_T`,
 //!    then the differential thrust (the "rudder") to starboard until the
 //!    heading is `IDENT_ZZ_DEG` to starboard of the approach heading, to port
@@ -116,7 +120,9 @@ pub struct IdentCommand {
 enum Stage {
     Surge(f64),
     Coast,
-    Turn(f64),
+    /// Turning circle: direction (+1 starboard) and whether the outer
+    /// thruster runs at its full forward thrust.
+    Turn(f64, bool),
     Approach,
     Zigzag,
 }
@@ -164,8 +170,10 @@ impl IdentSequence {
             .collect();
         stages.extend([
             Stage::Coast,
-            Stage::Turn(1.0),
-            Stage::Turn(-1.0),
+            Stage::Turn(1.0, false),
+            Stage::Turn(-1.0, false),
+            Stage::Turn(1.0, true),
+            Stage::Turn(-1.0, true),
             Stage::Approach,
             Stage::Zigzag,
             Stage::Coast,
@@ -189,7 +197,7 @@ impl IdentSequence {
     /// Nominal duration without the zig-zag (which ends on headings), s.
     pub fn timed_duration_s(&self) -> f64 {
         let n = self.p.surge_steps.round().clamp(1.0, 6.0);
-        (n + 3.0) * self.p.step_s + 2.0 * self.p.turn_s
+        (n + 3.0) * self.p.step_s + 4.0 * self.p.turn_s
     }
 
     /// The command at `t_s` with the estimate's heading and yaw rate
@@ -209,7 +217,7 @@ impl IdentSequence {
                 Stage::Surge(_) | Stage::Coast | Stage::Approach => {
                     (elapsed >= self.p.step_s).then_some(self.stage_t0_s + self.p.step_s)
                 }
-                Stage::Turn(_) => {
+                Stage::Turn(..) => {
                     (elapsed >= self.p.turn_s).then_some(self.stage_t0_s + self.p.turn_s)
                 }
                 Stage::Zigzag => self.zigzag_over(t_s, psi_rad).then_some(t_s),
@@ -274,15 +282,18 @@ impl IdentSequence {
             }
             Stage::Coast => (0.0, 0.0, IdentPhase::Coast),
             // F1 > F2 turns to starboard (yaw moment (F1 - F2) B / 2, eq. 3).
-            Stage::Turn(s) => (
-                base + s * diff,
-                base - s * diff,
-                if s > 0.0 {
-                    IdentPhase::TurnStbd
-                } else {
-                    IdentPhase::TurnPort
-                },
-            ),
+            Stage::Turn(s, full) => {
+                let base = if full { f - diff } else { base };
+                (
+                    base + s * diff,
+                    base - s * diff,
+                    if s > 0.0 {
+                        IdentPhase::TurnStbd
+                    } else {
+                        IdentPhase::TurnPort
+                    },
+                )
+            }
             Stage::Approach => {
                 let h = self.hold_n(psi_r);
                 (base + h, base - h, IdentPhase::Zigzag)
@@ -333,12 +344,21 @@ mod tests {
         let port = at(&mut s, 45.0);
         assert_eq!(port.phase, IdentPhase::TurnPort);
         assert!(port.left_n < port.right_n);
+        // The second pair: outer thruster at its full 100 N, the inner
+        // 2 x IDENT_ZZ_DIFF (0.3) below it.
+        let stbd = at(&mut s, 65.0);
+        assert_eq!(stbd.phase, IdentPhase::TurnStbd);
+        assert!((stbd.left_n - 100.0).abs() < 1e-9 && (stbd.right_n - 40.0).abs() < 1e-9);
+        let port = at(&mut s, 85.0);
+        assert_eq!(port.phase, IdentPhase::TurnPort);
+        assert!((port.right_n - 100.0).abs() < 1e-9 && (port.left_n - 40.0).abs() < 1e-9);
+        assert_eq!(at(&mut s, 105.0).phase, IdentPhase::Zigzag);
     }
 
     #[test]
     fn zigzag_switches_at_the_heading_change_and_ends() {
         let mut s = seq();
-        let t_zz = 3.0 * 6.0 + 6.0 + 40.0 + 6.0; // steps, coast, turns, approach
+        let t_zz = 3.0 * 6.0 + 6.0 + 80.0 + 6.0; // steps, coast, turns, approach
         let psi0 = 1.0;
         assert_eq!(
             s.step(t_zz - 1.0, Some((psi0, 0.0))).unwrap().phase,
@@ -384,10 +404,10 @@ mod tests {
             last = c.phase;
             t += 0.1;
         }
-        // Approach from 64 s, zig-zag from 70 s, no switch in 4 steps of 6 s.
+        // Approach from 104 s, zig-zag from 110 s, no switch in 4 steps of 6 s.
         let coast_at = coast_at.expect("the zig-zag ends");
         assert!(
-            (coast_at - 94.0).abs() < 0.25,
+            (coast_at - 134.0).abs() < 0.25,
             "zig-zag ended at {coast_at} s"
         );
     }

@@ -180,3 +180,118 @@ fn ident_scenario_log_identifies_the_truth_boat_and_writes_a_loadable_vessel() {
     }
     assert!(stdout.contains("held-out last 20 %"), "{stdout}");
 }
+
+/// The default boat (`VesselParams::default()`): m11, m22, m33, d11, d22,
+/// d33, thruster lag.
+const DEFAULT_BOAT: [f64; 7] = [65.5, 142.5, 44.5, 77.6, 142.5, 44.5, 0.1];
+/// The floor: m11, m33, d11, d33 and the lag within 10 %, m22 and d22 within 20 %.
+const FLOOR: [f64; 7] = [0.10, 0.20, 0.10, 0.10, 0.20, 0.10, 0.10];
+const KEYS: [&str; 7] = [
+    "m11_kg",
+    "m22_kg",
+    "m33_kg_m2",
+    "d11_n_s_m",
+    "d22_n_s_m",
+    "d33_n_m_s",
+    "thruster_tau_s",
+];
+
+/// `usv sim --scenario ident` on the truth boat with its masses, inertia,
+/// dampings and lag set to `mult` x the default boat (its couplings,
+/// quadratic dampings, deadband, propellers, wind and waves kept), then
+/// `usv identify`: the relative errors against that truth.
+fn identify_truth_point(dir: &Path, mult: [f64; 7], seed: u64) -> Result<[f64; 7], String> {
+    let truth: Vec<f64> = DEFAULT_BOAT.iter().zip(mult).map(|(d, m)| d * m).collect();
+    // The scenario's rigid mass and yaw inertia, kept below the totals.
+    let rigid = 66.0f64.min(0.9 * truth[0]).min(0.9 * truth[1]);
+    let iz = 19.0f64.min(0.5 * truth[2]);
+    let sets = [
+        format!("world.seed={seed}"),
+        format!("world.hull.rigid_mass_kg={rigid}"),
+        format!("world.hull.added_mass_surge_kg={}", truth[0] - rigid),
+        format!("world.hull.added_mass_sway_kg={}", truth[1] - rigid),
+        format!("world.hull.yaw_inertia_kg_m2={iz}"),
+        format!("world.hull.added_inertia_yaw_kg_m2={}", truth[2] - iz),
+        format!("world.hull.d11_n_s_m={}", truth[3]),
+        format!("world.hull.d22_n_s_m={}", truth[4]),
+        format!("world.hull.d33_n_m_s={}", truth[5]),
+        format!("world.thrusters.time_constant_s={}", truth[6]),
+    ];
+    let run = dir.join(format!("run-{seed}"));
+    let mut args = vec!["sim", "--scenario", "ident", "--out", run.to_str().unwrap()];
+    for s in &sets {
+        args.extend(["--set", s.as_str()]);
+    }
+    let o = usv(&args);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let vessel = run.join("vessel.toml");
+    let o = usv(&[
+        "identify",
+        run.join("run.csv").to_str().unwrap(),
+        "--out",
+        vessel.to_str().unwrap(),
+    ]);
+    if !o.status.success() {
+        return Err(String::from_utf8_lossy(&o.stderr).into_owned());
+    }
+    let tree: toml::Value = toml::from_str(&std::fs::read_to_string(&vessel).unwrap()).unwrap();
+    let model = &tree["pipeline"]["model"];
+    Ok(std::array::from_fn(|k| {
+        model[KEYS[k]].as_float().unwrap() / truth[k] - 1.0
+    }))
+}
+
+fn floor_misses(mult: [f64; 7], got: &Result<[f64; 7], String>) -> Option<String> {
+    match got {
+        Err(e) => Some(format!("{mult:?} refused: {e}")),
+        Ok(e) => {
+            let miss: Vec<String> = (0..7)
+                .filter(|&k| e[k].abs() > FLOOR[k])
+                .map(|k| format!("{} {:+.1} %", KEYS[k], 100.0 * e[k]))
+                .collect();
+            (!miss.is_empty()).then(|| format!("{mult:?}: {}", miss.join(", ")))
+        }
+    }
+}
+
+/// A light hull with heavy sway damping on the `ident` scenario: with one
+/// pair of turning circles it barely swayed (95th percentile |v| 0.061 m/s)
+/// and m22, d22, d22q were refused; the full-thrust pair sways it enough.
+#[test]
+fn ident_scenario_identifies_a_light_boat_with_heavy_sway_damping() {
+    let d = tempfile::tempdir().unwrap();
+    let mult = [0.65, 1.16, 1.12, 1.39, 1.26, 0.83, 0.91];
+    let got = identify_truth_point(d.path(), mult, 700);
+    if let Some(m) = floor_misses(mult, &got) {
+        panic!("{m}");
+    }
+}
+
+/// Points across the box of the floor (every multiplier in [0.6, 1.4]),
+/// through the CLI as a user runs it; among them the two points a single
+/// pair of turning circles left at d22 +20.5 % and d33 +14.0 %, and a
+/// light, weakly damped hull with slow motors whose deadband once slid to 0
+/// in an early pass (refused as "no information", 3 N truth).
+#[test]
+#[ignore = "ten sim + identify runs, ~30 s in a release build; docs/identification.md, random truth points"]
+fn ident_scenario_identifies_truth_boats_across_the_box() {
+    let d = tempfile::tempdir().unwrap();
+    let points = [
+        [1.01, 1.1, 1.23, 0.68, 0.84, 0.67, 1.25],
+        [1.05, 0.96, 0.75, 1.19, 0.7, 1.11, 0.69],
+        [0.81, 1.22, 0.86, 0.84, 0.66, 0.67, 1.07],
+        [0.61, 1.02, 0.65, 0.75, 0.79, 0.62, 0.97],
+        [1.28, 0.6, 0.77, 1.33, 0.98, 1.38, 0.92],
+        [0.94, 0.77, 0.82, 1.38, 1.24, 0.84, 1.31],
+        [0.61, 1.33, 1.16, 1.37, 0.62, 1.11, 0.99],
+        [1.18, 0.86, 1.4, 0.66, 1.04, 1.19, 1.32],
+        [1.4, 0.7, 1.2, 0.6, 1.3, 1.4, 0.7],
+        [0.7, 1.4, 0.6, 1.3, 0.7, 0.6, 1.3],
+    ];
+    let misses: Vec<String> = points
+        .iter()
+        .enumerate()
+        .filter_map(|(k, &m)| floor_misses(m, &identify_truth_point(d.path(), m, 1200 + k as u64)))
+        .collect();
+    assert!(misses.is_empty(), "{}", misses.join("\n"));
+}

@@ -715,8 +715,9 @@ fn run_csv_has_the_estimate_mode_and_raw_samples() {
 }
 
 /// `usv sim --scenario ident` flies the identification manoeuvres open loop
-/// on the truth boat: straight surge steps, turning circles both ways and a
-/// 20/20 zig-zag switched on the estimated heading, within 60 m of the start.
+/// on the truth boat: straight surge steps, turning circles both ways at two
+/// thrusts and a 20/20 zig-zag switched on the estimated heading, within
+/// 60 m of the start.
 #[test]
 fn ident_scenario_runs_the_manoeuvres_and_excites_surge_sway_and_yaw() {
     let dir = tempfile::tempdir().unwrap();
@@ -754,6 +755,8 @@ fn ident_scenario_runs_the_manoeuvres_and_excites_surge_sway_and_yaw() {
             "coast",
             "turn_stbd",
             "turn_port",
+            "turn_stbd",
+            "turn_port",
             "zigzag",
             "coast"
         ]
@@ -777,6 +780,28 @@ fn ident_scenario_runs_the_manoeuvres_and_excites_surge_sway_and_yaw() {
     );
     let v_max = recs.iter().map(|x| num(x, v).abs()).fold(0.0, f64::max);
     assert!(v_max > 0.1, "sway up to {v_max} m/s only");
+    // The second pair (outer thruster at full thrust) sways faster than the
+    // first: two sway speeds, so the fit can tell d22 from d22q.
+    let mut turn_sway = Vec::new();
+    for rec in &recs {
+        if rec[ph].starts_with("turn_") {
+            let new_turn = turn_sway
+                .last()
+                .is_none_or(|(p, _): &(String, f64)| *p != rec[ph]);
+            if new_turn {
+                turn_sway.push((rec[ph].to_string(), 0.0));
+            }
+            let last = turn_sway.last_mut().unwrap();
+            last.1 = last.1.max(num(rec, v).abs());
+        }
+    }
+    assert_eq!(turn_sway.len(), 4, "{turn_sway:?}");
+    for k in 0..2 {
+        assert!(
+            turn_sway[k + 2].1 > 1.3 * turn_sway[k].1,
+            "full-thrust turn sways no faster: {turn_sway:?}"
+        );
+    }
     // Zig-zag: the rudder (sign of F1 - F2) switches 6 times, each when the
     // estimated heading is 20 deg off the approach heading.
     let zz: Vec<&csv::StringRecord> = phase("zigzag").collect();

@@ -314,6 +314,9 @@ pub const MIN_YAW_RAD_S: f64 = 0.1;
 /// quadratic term against a large linear one (a drag curve that bends the
 /// wrong way, seen with little sway: d22q -587 against d22 +110 %).
 const QUAD_BARRIER: f64 = 300.0;
+/// Lowest log-mapped deadband a parameter pass starts from: ln(1/4), a
+/// quarter of the 2 N start.
+const DEADBAND_FLOOR_THETA: f64 = -1.386_294_361_119_890_6;
 /// 95 % two-sided normal quantile.
 const Z95: f64 = 1.96;
 /// Velocities the simulation may reach before it counts as blown up (m/s, rad/s):
@@ -931,6 +934,12 @@ pub fn fit(data: &[Segment], setup: &FitSetup) -> Fit {
             // their windows with the parameters of the pass before, rather
             // than read off one noisy logged sample each.
             problem.fit_starts();
+            // The deadband's log mapping has no gradient near 0: a pass that
+            // drove it there (noisy starts) would hold it there for good, so
+            // each pass starts it from at least a quarter of the typical band.
+            if let Some(j) = problem.free.iter().position(|&i| i == ix::DB) {
+                problem.theta[j] = problem.theta[j].max(DEADBAND_FLOOR_THETA);
+            }
         }
         let (solved, report) = LevenbergMarquardt::new()
             .with_ftol(1e-7)
