@@ -1394,8 +1394,11 @@ impl Params {
         }
     }
 
-    /// The hull of the values of `e` (a 48-point scan of its table range,
-    /// logarithmic by magnitude) that pass the loop check with the rest kept.
+    /// The values of `e` (a 48-point scan of its table range, logarithmic
+    /// by magnitude) that pass the loop check with the rest kept, as the
+    /// runs of neighbouring passing scan points: the stable set need not be
+    /// one interval (a low observer gain can pass where a middle one fails),
+    /// and its hull would name values that are refused.
     fn stable_range(&self, model: &VesselParams, e: &Entry) -> String {
         let (lo, hi) = (e.spec.min, e.spec.max);
         // Magnitudes scanned from a to b, with the sign of the range.
@@ -1405,20 +1408,28 @@ impl Params {
             (1.0, lo.max(1e-2), hi)
         };
         let n = 48;
-        let pass: Vec<f64> = (0..n)
-            .map(|i| sign * a * (b / a).powf(i as f64 / (n - 1) as f64))
-            .filter(|v| {
+        let scan: Vec<(f64, bool)> = (0..n)
+            .map(|i| {
+                let v = sign * a * (b / a).powf(i as f64 / (n - 1) as f64);
                 let mut p = self.clone();
-                Self::set_tied(&mut p, e, *v);
-                p.check_spec_all().is_ok() && stability::radius(&p.loop_spec(model)).is_stable()
+                Self::set_tied(&mut p, e, v);
+                let ok = p.check_spec_all().is_ok()
+                    && stability::radius(&p.loop_spec(model)).is_stable();
+                (v, ok)
             })
             .collect();
-        match (
-            pass.iter().copied().reduce(f64::min),
-            pass.iter().copied().reduce(f64::max),
-        ) {
-            (Some(x), Some(y)) => format!("for values in [{x:.3}, {y:.3}]"),
-            _ => format!("for no value in [{lo}, {hi}]"),
+        let runs: Vec<String> = scan
+            .chunk_by(|x, y| x.1 == y.1)
+            .filter(|run| run[0].1)
+            .map(|run| {
+                let (x, y) = (run[0].0, run[run.len() - 1].0);
+                format!("[{:.3}, {:.3}]", x.min(y), x.max(y))
+            })
+            .collect();
+        if runs.is_empty() {
+            format!("for no value in [{lo}, {hi}]")
+        } else {
+            format!("for values in {}", runs.join(" or "))
         }
     }
 
@@ -1813,5 +1824,50 @@ mod tests {
             "{e}"
         );
         p.set("LOS_RAT_P", 300.0, &boat()).unwrap();
+    }
+}
+
+#[cfg(test)]
+mod stable_range_tests {
+    use super::*;
+
+    /// At 5 Hz OBS_ALPHA_R passes at the bottom of its range and high up but
+    /// not at 0.5: the refusal's range must not name 0.5 (the hull of the
+    /// passing values did, "[0.010, 1000.000]"), and every range it names
+    /// passes at its ends.
+    #[test]
+    fn a_refusal_names_only_values_that_pass() {
+        let model = VesselParams::default();
+        let mut p = Params {
+            loop_rate_hz: 5.0,
+            ..Params::default()
+        };
+        p.observer.alpha_r = 0.5;
+        let Err(ParamError::LoopRadius { name, range, .. }) = p.validate(&model) else {
+            panic!("OBS_ALPHA_R 0.5 at 5 Hz is refused by the loop check");
+        };
+        assert_eq!(name, "OBS_ALPHA_R");
+        let runs: Vec<(f64, f64)> = range
+            .trim_start_matches("for values in ")
+            .split(" or ")
+            .map(|r| {
+                let (a, b) = r
+                    .trim_matches(|c| c == '[' || c == ']')
+                    .split_once(", ")
+                    .unwrap_or_else(|| panic!("range text {range:?}"));
+                (a.parse().unwrap(), b.parse().unwrap())
+            })
+            .collect();
+        assert!(
+            runs.iter().all(|&(a, b)| !(a..=b).contains(&0.5)),
+            "{range}"
+        );
+        for &(a, b) in &runs {
+            for v in [a, b] {
+                let mut q = p.clone();
+                q.observer.alpha_r = v;
+                assert!(q.validate(&model).is_ok(), "{v} of {range} is refused");
+            }
+        }
     }
 }
