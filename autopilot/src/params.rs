@@ -1825,11 +1825,6 @@ mod tests {
         );
         p.set("LOS_RAT_P", 300.0, &boat()).unwrap();
     }
-}
-
-#[cfg(test)]
-mod stable_range_tests {
-    use super::*;
 
     /// At 5 Hz OBS_ALPHA_R passes at the bottom of its range and high up but
     /// not at 0.5: the refusal's range must not name 0.5 (the hull of the
@@ -1837,7 +1832,7 @@ mod stable_range_tests {
     /// passes at its ends.
     #[test]
     fn a_refusal_names_only_values_that_pass() {
-        let model = VesselParams::default();
+        let model = boat();
         let mut p = Params {
             loop_rate_hz: 5.0,
             ..Params::default()

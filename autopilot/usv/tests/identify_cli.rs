@@ -181,9 +181,20 @@ fn ident_scenario_log_identifies_the_truth_boat_and_writes_a_loadable_vessel() {
     assert!(stdout.contains("held-out last 20 %"), "{stdout}");
 }
 
-/// The default boat (`VesselParams::default()`): m11, m22, m33, d11, d22,
-/// d33, thruster lag.
-const DEFAULT_BOAT: [f64; 7] = [65.5, 142.5, 44.5, 77.6, 142.5, 44.5, 0.1];
+/// The default boat (the nominal model): m11, m22, m33, d11, d22, d33,
+/// thruster lag.
+fn default_boat() -> [f64; 7] {
+    let d = autopilot::model::VesselParams::default();
+    [
+        d.m11_kg,
+        d.m22_kg,
+        d.m33_kg_m2,
+        d.d11_n_s_m,
+        d.d22_n_s_m,
+        d.d33_n_m_s,
+        d.thruster_tau_s,
+    ]
+}
 /// The floor: m11, m33, d11, d33 and the lag within 10 %, m22 and d22 within 20 %.
 const FLOOR: [f64; 7] = [0.10, 0.20, 0.10, 0.10, 0.20, 0.10, 0.10];
 const KEYS: [&str; 7] = [
@@ -201,10 +212,23 @@ const KEYS: [&str; 7] = [
 /// quadratic dampings, deadband, propellers, wind and waves kept), then
 /// `usv identify`: the relative errors against that truth.
 fn identify_truth_point(dir: &Path, mult: [f64; 7], seed: u64) -> Result<[f64; 7], String> {
-    let truth: Vec<f64> = DEFAULT_BOAT.iter().zip(mult).map(|(d, m)| d * m).collect();
+    let truth: Vec<f64> = default_boat()
+        .iter()
+        .zip(mult)
+        .map(|(d, m)| d * m)
+        .collect();
     // The scenario's rigid mass and yaw inertia, kept below the totals.
-    let rigid = 66.0f64.min(0.9 * truth[0]).min(0.9 * truth[1]);
-    let iz = 19.0f64.min(0.5 * truth[2]);
+    let scenario: toml::Value = toml::from_str(include_str!("../scenarios/ident.toml")).unwrap();
+    let hull = &scenario["world"]["hull"];
+    let rigid = hull["rigid_mass_kg"]
+        .as_float()
+        .unwrap()
+        .min(0.9 * truth[0])
+        .min(0.9 * truth[1]);
+    let iz = hull["yaw_inertia_kg_m2"]
+        .as_float()
+        .unwrap()
+        .min(0.5 * truth[2]);
     let sets = [
         format!("world.seed={seed}"),
         format!("world.hull.rigid_mass_kg={rigid}"),

@@ -516,19 +516,33 @@ impl Fit {
 /// leave the data whatever the parameters.
 pub const WINDOW_S: f64 = 3.0;
 
-/// Sample indices where [`predict`]'s windows start (0 first, then one every
-/// [`WINDOW_S`]).
-pub fn window_starts(seg: &Segment) -> Vec<usize> {
+/// Where one prediction window starts: its first sample and the
+/// over-ground body velocity the hull restarts from there.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct WindowStart {
+    /// Sample index.
+    pub index: usize,
+    /// Starting over-ground velocity [u, v, r].
+    pub nu: [f64; 3],
+}
+
+/// [`predict`]'s windows of `seg` (sample 0 first, then one every
+/// [`WINDOW_S`]), each started from the logged estimate.
+pub fn window_starts(seg: &Segment) -> Vec<WindowStart> {
     let mut starts = Vec::new();
     let Some(&t0) = seg.t_s.first() else {
         return starts;
     };
-    starts.push(0);
+    let at = |k: usize| WindowStart {
+        index: k,
+        nu: seg.nu[k],
+    };
+    starts.push(at(0));
     let mut window_start = t0;
     for k in 0..seg.len().saturating_sub(1) {
         if k > 0 && seg.t_s[k] - window_start >= WINDOW_S - 1e-9 {
             window_start = seg.t_s[k];
-            starts.push(k);
+            starts.push(at(k));
         }
     }
     starts
@@ -543,18 +557,17 @@ pub fn predict(
     limits_n: [f64; 2],
     seg: &Segment,
 ) -> Vec<[f64; 3]> {
-    let starts: Vec<[f64; 3]> = window_starts(seg).iter().map(|&k| seg.nu[k]).collect();
-    predict_from(p, spacing_m, limits_n, seg, &starts)
+    predict_from(p, spacing_m, limits_n, seg, &window_starts(seg))
 }
 
-/// [`predict`] with each window's starting over-ground velocity given
-/// (`starts[w]` for the w-th of [`window_starts`]) instead of read off the log.
+/// [`predict`] with the windows' starting velocities given (those of
+/// [`window_starts`], moved) instead of read off the log.
 pub fn predict_from(
     p: &[f64; ix::N],
     spacing_m: f64,
     limits_n: [f64; 2],
     seg: &Segment,
-    starts: &[[f64; 3]],
+    starts: &[WindowStart],
 ) -> Vec<[f64; 3]> {
     let n = seg.len();
     let mut out = Vec::with_capacity(n);
@@ -615,17 +628,16 @@ pub fn predict_from(
         ]
     };
     let nc0 = current(seg.psi_rad[0]);
-    let mut x = [starts[0][0] - nc0[0], starts[0][1] - nc0[1], starts[0][2]];
+    let s0 = starts[0].nu;
+    let mut x = [s0[0] - nc0[0], s0[1] - nc0[1], s0[2]];
     let mut thrust = [kl * curve(seg.cmd_n[0][0]), kr * curve(seg.cmd_n[0][1])];
-    out.push(starts[0]);
-    // One rule for where windows start: the one fit_starts fits them by.
-    let ws = window_starts(seg);
+    out.push(s0);
     let mut w = 0;
     for k in 0..n - 1 {
-        if ws.get(w + 1) == Some(&k) {
+        if starts.get(w + 1).map(|s| s.index) == Some(k) {
             w += 1;
             let c = current(seg.psi_rad[k]);
-            let s = starts[w];
+            let s = starts[w].nu;
             x = [s[0] - c[0], s[1] - c[1], s[2]];
         }
         let h = seg.t_s[k + 1] - seg.t_s[k];
@@ -679,7 +691,7 @@ struct Problem<'a> {
     rows: usize,
     /// Each segment's window starting states ([`predict_from`]), fitted
     /// between the parameter passes ([`Problem::fit_starts`]).
-    starts: Vec<Vec<[f64; 3]>>,
+    starts: Vec<Vec<WindowStart>>,
 }
 
 impl Problem<'_> {
@@ -744,8 +756,7 @@ impl Problem<'_> {
         let p = self.params(&self.theta);
         let (spacing, limits) = (self.setup.spacing_m, self.setup.limits_n);
         for (seg, starts) in self.data.iter().zip(self.starts.iter_mut()) {
-            let ws = window_starts(seg);
-            if ws.is_empty() {
+            if starts.is_empty() {
                 continue;
             }
             for _ in 0..START_STEPS {
@@ -754,18 +765,18 @@ impl Problem<'_> {
                     .map(|c| {
                         let mut st = starts.clone();
                         for x in &mut st {
-                            x[c] += H;
+                            x.nu[c] += H;
                         }
                         predict_from(&p, spacing, limits, seg, &st)
                     })
                     .collect();
-                let mut jtj = vec![lm_na::Matrix3::<f64>::zeros(); ws.len()];
-                let mut jtr = vec![lm_na::Vector3::<f64>::zeros(); ws.len()];
+                let mut jtj = vec![lm_na::Matrix3::<f64>::zeros(); starts.len()];
+                let mut jtr = vec![lm_na::Vector3::<f64>::zeros(); starts.len()];
                 let mut w = 0;
                 // Sample k belongs to the window that simulated it:
-                // ws[w] < k <= ws[w + 1].
+                // start w < k <= start w + 1.
                 for k in 1..seg.len() {
-                    while w + 1 < ws.len() && k > ws[w + 1] {
+                    while w + 1 < starts.len() && k > starts[w + 1].index {
                         w += 1;
                     }
                     for ch in 0..3 {
@@ -778,12 +789,13 @@ impl Problem<'_> {
                         jtr[w] += j * r;
                     }
                 }
-                for (w, x) in starts.iter_mut().enumerate() {
+                for (w, start) in starts.iter_mut().enumerate() {
                     // The logged sample is a measurement of the start too,
                     // with the channel's scatter (1 / weight): one more
                     // residual row per component, so a window whose samples
                     // say little (or carry an unmodelled gust) stays near it.
-                    let logged = seg.nu[ws[w]];
+                    let logged = seg.nu[start.index];
+                    let x = &mut start.nu;
                     let mut a = jtj[w];
                     let mut g = jtr[w];
                     for c in 0..3 {
@@ -922,10 +934,7 @@ pub fn fit(data: &[Segment], setup: &FitSetup) -> Fit {
         weight: [20.0, 20.0, 20.0],
         theta: theta0,
         rows,
-        starts: data
-            .iter()
-            .map(|seg| window_starts(seg).iter().map(|&k| seg.nu[k]).collect())
-            .collect(),
+        starts: data.iter().map(window_starts).collect(),
     };
     let mut evaluations = 0;
     for pass in 0..FIT_PASSES {

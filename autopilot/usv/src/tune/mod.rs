@@ -201,11 +201,10 @@ impl Problem {
         out
     }
 
-    /// The objective at coordinates `x`: p90 of the CG RMS on `draws`, +inf
-    /// if refused; with the configuration flown, if it was.
-    fn cost(&self, x: &[f64], draws: &[Draw]) -> (f64, Option<Vec<(VesselParams, Params)>>) {
-        let values = knobs::values(self.knobs, &self.shipped, x);
-        match self.params_at(&values) {
+    /// The objective at the knob `values`: p90 of the CG RMS on `draws`,
+    /// +inf if refused; with the configuration flown, if it was.
+    fn cost(&self, values: &[f64], draws: &[Draw]) -> (f64, Option<Vec<(VesselParams, Params)>>) {
+        match self.params_at(values) {
             Ok(p) => {
                 let config = self.on_vessel(p);
                 (percentile(&self.fly(&config, draws), 90.0), Some(config))
@@ -379,12 +378,12 @@ pub fn search(problem: &Problem, args: &TuneArgs, bar: &ProgressBar) -> Result<O
     // need not be good on it.
     let robust_seen: Mutex<Vec<(Vec<f64>, f64)>> = Mutex::new(Vec::new());
     let objective = |x: &cmaes::DVector<f64>| {
-        let (p90, config) = problem.cost(x.as_slice(), &opt);
+        let values = knobs::values(problem.knobs, &problem.shipped, x.as_slice());
+        let (p90, config) = problem.cost(&values, &opt);
         if let Some(config) = config
             && p90 <= shipped_p90
         {
             let centre = mean(&problem.fly(&config, &centre_runs));
-            let values = knobs::values(problem.knobs, &problem.shipped, x.as_slice());
             robust_seen
                 .lock()
                 .unwrap_or_else(std::sync::PoisonError::into_inner)
