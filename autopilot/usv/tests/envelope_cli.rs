@@ -128,6 +128,44 @@ fn small_envelope_writes_csv_svg_table_and_marks_every_point() {
         let pole: f64 = r[col("hull_yaw_pole_per_s")].parse().unwrap();
         assert!(pole.is_finite(), "{r:?}");
     }
+    // Every point is written as a scenario that `usv sim` flies to the
+    // row's CG RMS: take a far-start corner with a dropout and current.
+    let far = rows
+        .iter()
+        .find(|r| {
+            r[col("status")] == "ok"
+                && r[col("start_distance_m")].parse::<f64>().unwrap() > 20.0
+                && r[col("gnss_dropout_s")].parse::<f64>().unwrap() > 2.0
+                && r[col("current_m_s")].parse::<f64>().unwrap() > 0.4
+        })
+        .expect("a flown corner with far start, dropout and current");
+    let file = dir.path().join("points").join(format!(
+        "{}-{}.toml",
+        far[col("scenario")],
+        far[col("point")]
+    ));
+    let sim = usv(&[
+        "sim",
+        "--scenario",
+        file.to_str().unwrap(),
+        "--controller",
+        &far[col("controller")],
+    ]);
+    assert_eq!(
+        sim.status.code(),
+        Some(0),
+        "{} flies: {}",
+        file.display(),
+        String::from_utf8_lossy(&sim.stderr)
+    );
+    let summary: serde_json::Value = serde_json::from_slice(&sim.stdout).unwrap();
+    let want: f64 = far[col("rms_cg_error_m")].parse().unwrap();
+    let got = summary["rms_cg_error_m"].as_f64().unwrap();
+    assert!(
+        (got - want).abs() <= 1e-9 * (1.0 + want),
+        "{}: usv sim gives CG RMS {got}, envelope.csv {want}",
+        file.display()
+    );
     let svg = std::fs::read_to_string(dir.path().join("envelope.svg")).unwrap();
     assert!(
         svg.contains("<svg") && svg.contains("circle"),

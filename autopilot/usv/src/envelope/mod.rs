@@ -320,6 +320,7 @@ pub fn run_envelope(args: &EnvelopeArgs) -> Result<(), CliError> {
     let report = Report::new(&outcomes);
     write_csv(&args.out.join("envelope.csv"), &outcomes, &report)?;
     plot::write(&args.out.join("envelope.svg"), &outcomes)?;
+    write_points(&args.out.join("points"), &bases, &points)?;
     print!("{}", table(&outcomes, &report));
     println!();
     print!("{}", report.summary(&outcomes));
@@ -328,12 +329,39 @@ pub fn run_envelope(args: &EnvelopeArgs) -> Result<(), CliError> {
         args.out.join("envelope.csv").display(),
         args.out.join("envelope.svg").display()
     );
+    println!(
+        "every point as a scenario: {}/<scenario>-<point>.toml (`usv sim --scenario FILE` flies it)",
+        args.out.join("points").display()
+    );
     if args.check && !report.failures.is_empty() {
         return Err(CliError::Run(format!(
             "{} floor failure(s) at feasible points, first: {}",
             report.failures.len(),
             report.failures[0]
         )));
+    }
+    Ok(())
+}
+
+/// Writes every point as a scenario file, `points/<scenario>-<point>.toml`,
+/// so one row of the table is reproduced (and its run.csv and plots got) by
+/// `usv sim --scenario points/bow-24.toml [--controller los-pid] --out DIR`.
+fn write_points(dir: &Path, bases: &[Base], points: &[Point]) -> Result<(), CliError> {
+    std::fs::create_dir_all(dir).map_err(|e| io(dir, e))?;
+    for b in bases {
+        for p in points {
+            let mut s = space::apply(&b.scenario, p, b.reference_start_m);
+            s.pipeline.params.controller = ControllerKind::IdaPbc;
+            s.description = format!(
+                "usv envelope point {} of `{}` ({}); the box's values are in envelope.csv",
+                p.id,
+                b.scenario.name,
+                p.origin.name()
+            );
+            let path = dir.join(format!("{}-{}.toml", b.scenario.name, p.id));
+            let text = toml::to_string(&s).map_err(|e| io(&path, e))?;
+            std::fs::write(&path, text).map_err(|e| io(&path, e))?;
+        }
     }
     Ok(())
 }
