@@ -30,7 +30,8 @@
 //! Schur decomposition.
 //!
 //! With [`LoopSpec::truth`] the plant of step 1 is another boat
-//! ([`TruthPlant`]: its masses, dampings, thruster lag and thrust scale)
+//! ([`TruthPlant`]: its masses, dampings, sway-yaw couplings, thruster lag
+//! and thrust scale)
 //! while the law, the observer and its thruster model keep the nominal
 //! model; the state then also carries the thrust the observer's model
 //! believes (it no longer equals the thrust produced). This is how
@@ -91,7 +92,8 @@ pub struct LoopSpec {
 
 /// A plant that differs from the controller's model: the law, the observer
 /// and its thruster model keep `LoopSpec::model`; the hull moves by `hull`
-/// (its masses and dampings), its thrusters lag by `hull.thruster_tau_s` and
+/// (its masses and dampings) and `coupling` (the sway-yaw terms the
+/// nominal model has not), its thrusters lag by `hull.thruster_tau_s` and
 /// give `thrust_scale` times what is asked.
 #[derive(Clone, Debug, PartialEq)]
 pub struct TruthPlant {
@@ -99,6 +101,51 @@ pub struct TruthPlant {
     pub hull: VesselParams,
     /// Real thrust over commanded thrust (both sides).
     pub thrust_scale: f64,
+    /// The real hull's sway-yaw couplings (zero: a diagonal hull).
+    pub coupling: SwayYawCoupling,
+}
+
+/// Sway-yaw couplings of a hull whose hydrodynamic centre is off its CG
+/// (Fossen 2021, ch. 6, port-starboard symmetry): M gets m23 = m32 off its
+/// diagonal, C_A the m23 r terms, D the cross dampings d23 and d32. The
+/// simulator's hull carries them; the paper's model (eq. 6) does not.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct SwayYawCoupling {
+    /// Sway-yaw added mass m23 = -Y_rdot = -N_vdot, kg m.
+    pub m23_kg_m: f64,
+    /// Sway force per yaw rate d23 = -Y_r, N s.
+    pub d23_n_s: f64,
+    /// Yaw moment per sway velocity d32 = -N_v, N s.
+    pub d32_n_s: f64,
+}
+
+impl SwayYawCoupling {
+    /// nu_dot = M^-1 (tau + f(nu)) of `hull` with these couplings added: f
+    /// gains -(m23 r) r in surge and -m23 u r in yaw (C_A), -d23 r and
+    /// -d32 v (D); the sway-yaw block [[m22, m23], [m23, m33]] is inverted.
+    pub fn acceleration(
+        &self,
+        hull: &VesselParams,
+        nu: &Vector3<f64>,
+        tau: &Vector3<f64>,
+    ) -> Vector3<f64> {
+        let (u, v, r) = (nu.x, nu.y, nu.z);
+        let c = self;
+        let f = hull.drift_force(nu)
+            + tau
+            + Vector3::new(
+                c.m23_kg_m * r * r,
+                -c.d23_n_s * r,
+                -c.m23_kg_m * u * r - c.d32_n_s * v,
+            );
+        let (m22, m23, m33) = (hull.m22_kg, c.m23_kg_m, hull.m33_kg_m2);
+        let det = m22 * m33 - m23 * m23;
+        Vector3::new(
+            f.x / hull.m11_kg,
+            (m33 * f.y - m23 * f.z) / det,
+            (m22 * f.z - m23 * f.y) / det,
+        )
+    }
 }
 
 /// The result of [`radius`].
@@ -178,12 +225,10 @@ impl Loop<'_> {
     fn plant_rate(&self, s: &[f64; 6], tau: &Vector3<f64>) -> [f64; 6] {
         let (psi, u, v, r) = (s[2], s[3], s[4], s[5]);
         let nu = Vector3::new(u, v, r);
-        let hull = self
-            .spec
-            .truth
-            .as_ref()
-            .map_or(&self.spec.model, |t| &t.hull);
-        let acc = hull.acceleration(&nu, tau);
+        let acc = match &self.spec.truth {
+            Some(t) => t.coupling.acceleration(&t.hull, &nu, tau),
+            None => self.spec.model.acceleration(&nu, tau),
+        };
         let (sn, cs) = psi.sin_cos();
         [
             u * cs - v * sn - self.speed,
@@ -557,7 +602,11 @@ mod tests {
 
     fn truth_spec(hull: VesselParams, thrust_scale: f64, hz: f64) -> LoopSpec {
         LoopSpec {
-            truth: Some(TruthPlant { hull, thrust_scale }),
+            truth: Some(TruthPlant {
+                hull,
+                thrust_scale,
+                coupling: SwayYawCoupling::default(),
+            }),
             ..spec(IdaPbcGains::default(), hz)
         }
     }

@@ -4,7 +4,8 @@
 //! (`autopilot::control::stability`) linearises the loop on the nominal
 //! model only. Here the same linearisation runs with the point's truth as
 //! the plant (`stability::TruthPlant`: its total masses, linear and
-//! quadratic dampings, thruster lag and mean thrust scale) under the
+//! quadratic dampings, sway-yaw couplings m23, d23, d32, thruster lag and
+//! mean thrust scale) under the
 //! scenario's law, observer and loop rate, which keep the nominal model. A
 //! normalised radius >= 1 means the loop itself diverges from small errors
 //! on that boat: a failure there is the controller's, not a missing force
@@ -12,18 +13,19 @@
 //!
 //! The straight runs are at the reference's mean and peak over-ground
 //! speeds after settle_s, each capped at 0.9 of the truth's top speed. The
-//! current, the sway-yaw couplings (m23, d23, d32), the deadband and the
-//! per-side thrust imbalance are left out of the linearisation.
+//! current, the deadband and the per-side thrust imbalance are left out of
+//! the linearisation.
 //!
 //! Also reported: the hull's own directional (sway-yaw) pole at the peak
-//! speed, the largest real part of the eigenvalues of the linear sway-yaw
-//! model [[-d22/m22, -m11 u/m22], [-(m22 - m11) u/m33, -d33/m33]] (the
-//! sway and yaw rows of eq. 6 linearised at constant surge u, no thrust):
-//! positive means the bare hull does not
+//! speed, the largest real part of the eigenvalues of A = -M_b^-1 N(u),
+//! M_b = [[m22, m23], [m23, m33]], N(u) = [[d22, m11 u + d23],
+//! [(m22 - m11) u + d32, m23 u + d33]] (the truth's sway and yaw rows
+//! linearised at constant surge u, no thrust; without the couplings the
+//! rows of eq. 6): positive means the bare hull does not
 //! hold a straight course and the loop must stabilise it through the
 //! thruster lag, the physics behind a large radius.
 
-use autopilot::control::stability::{LoopSpec, TruthPlant, radius_at};
+use autopilot::control::stability::{LoopSpec, SwayYawCoupling, TruthPlant, radius_at};
 use autopilot::guidance::Reference;
 use autopilot::model::VesselParams;
 
@@ -99,15 +101,28 @@ fn truth_of(s: &Scenario) -> TruthPlant {
             ..s.pipeline.model.clone()
         },
         thrust_scale: 0.5 * (t.thrust_scale_left + t.thrust_scale_right),
+        coupling: SwayYawCoupling {
+            m23_kg_m: h.added_mass_sway_yaw_kg_m,
+            d23_n_s: h.d23_n_s,
+            d32_n_s: h.d32_n_s,
+        },
     }
 }
 
-/// Largest real part of the linear sway-yaw eigenvalues at surge `u`, 1/s.
-pub fn hull_yaw_pole(h: &VesselParams, u: f64) -> f64 {
-    let a11 = -h.d22_n_s_m / h.m22_kg;
-    let a12 = -h.m11_kg * u / h.m22_kg;
-    let a21 = -(h.m22_kg - h.m11_kg) * u / h.m33_kg_m2;
-    let a22 = -h.d33_n_m_s / h.m33_kg_m2;
+/// Largest real part of the linear sway-yaw eigenvalues of `h` with the
+/// couplings `c` at surge `u`, 1/s (module docs).
+pub fn hull_yaw_pole(h: &VesselParams, c: &SwayYawCoupling, u: f64) -> f64 {
+    let (m22, m23, m33) = (h.m22_kg, c.m23_kg_m, h.m33_kg_m2);
+    let n = [
+        [h.d22_n_s_m, h.m11_kg * u + c.d23_n_s],
+        [(h.m22_kg - h.m11_kg) * u + c.d32_n_s, m23 * u + h.d33_n_m_s],
+    ];
+    let det_m = m22 * m33 - m23 * m23;
+    // A = -M_b^-1 N, M_b^-1 = [[m33, -m23], [-m23, m22]] / det_m.
+    let a11 = -(m33 * n[0][0] - m23 * n[1][0]) / det_m;
+    let a12 = -(m33 * n[0][1] - m23 * n[1][1]) / det_m;
+    let a21 = -(m22 * n[1][0] - m23 * n[0][0]) / det_m;
+    let a22 = -(m22 * n[1][1] - m23 * n[0][1]) / det_m;
     let (tr, det) = (a11 + a22, a11 * a22 - a12 * a21);
     let disc = tr * tr / 4.0 - det;
     if disc >= 0.0 {
@@ -149,7 +164,7 @@ pub fn analyse(s: &Scenario, reference: &dyn Reference) -> LinearLoop {
     LinearLoop {
         radius: r.normalised,
         speed_m_s: r.speed_m_s,
-        hull_yaw_pole_per_s: hull_yaw_pole(&truth.hull, speeds[1]),
+        hull_yaw_pole_per_s: hull_yaw_pole(&truth.hull, &truth.coupling, speeds[1]),
     }
 }
 
@@ -162,8 +177,61 @@ mod tests {
         // Stable iff d22 d33 > m11 (m22 - m11) u^2: 6341 vs 5044 u^2, so the
         // crossing is at 1.12 m/s on the nominal model.
         let h = VesselParams::default();
-        assert!(hull_yaw_pole(&h, 1.0) < 0.0);
-        assert!(hull_yaw_pole(&h, 1.3) > 0.0);
-        assert!(hull_yaw_pole(&h, 0.0) < 0.0);
+        let none = SwayYawCoupling::default();
+        assert!(hull_yaw_pole(&h, &none, 1.0) < 0.0);
+        assert!(hull_yaw_pole(&h, &none, 1.3) > 0.0);
+        assert!(hull_yaw_pole(&h, &none, 0.0) < 0.0);
+    }
+
+    /// The `bow` truth (couplings m23, d23, d32, quadratic damping) at an
+    /// envelope corner: the light hull with light damping.
+    fn bow_truth() -> (Scenario, TruthPlant) {
+        let mut s = Scenario::load("bow", &[]).unwrap();
+        let h = &mut s.world.hull;
+        h.rigid_mass_kg *= 0.7;
+        h.added_mass_sway_kg *= 0.7;
+        h.d22_n_s_m *= 0.7;
+        let t = truth_of(&s);
+        assert!(t.coupling.m23_kg_m != 0.0 && t.coupling.d23_n_s != 0.0);
+        (s, t)
+    }
+
+    #[test]
+    fn the_linearised_plant_moves_as_the_simulated_hull() {
+        let (s, t) = bow_truth();
+        for (nu, tau) in [
+            ([1.2, 0.3, -0.4], [80.0, 0.0, 15.0]),
+            ([0.4, -0.5, 1.1], [-20.0, 0.0, -40.0]),
+        ] {
+            let (nu, tau) = (nalgebra::Vector3::from(nu), nalgebra::Vector3::from(tau));
+            let want = s.world.hull.relative_acceleration(&nu, &tau);
+            let got = t.coupling.acceleration(&t.hull, &nu, &tau);
+            assert!((got - want).norm() < 1e-9 * want.norm(), "{got} vs {want}");
+        }
+    }
+
+    #[test]
+    fn the_hull_yaw_pole_is_the_simulated_hulls_sway_yaw_eigenvalue() {
+        // Jacobian of the simulated hull's sway and yaw accelerations in
+        // (v, r) at straight surge u, by central differences.
+        let (s, t) = bow_truth();
+        for u in [0.5, 1.2, 1.8] {
+            let acc = |v: f64, r: f64| {
+                s.world
+                    .hull
+                    .relative_acceleration(&nalgebra::Vector3::new(u, v, r), &Default::default())
+            };
+            let e = 1e-6;
+            let dv = (acc(e, 0.0) - acc(-e, 0.0)) / (2.0 * e);
+            let dr = (acc(0.0, e) - acc(0.0, -e)) / (2.0 * e);
+            let a = nalgebra::Matrix2::new(dv.y, dr.y, dv.z, dr.z);
+            let want = a
+                .complex_eigenvalues()
+                .iter()
+                .map(|z| z.re)
+                .fold(f64::NEG_INFINITY, f64::max);
+            let got = hull_yaw_pole(&t.hull, &t.coupling, u);
+            assert!((got - want).abs() < 1e-5, "u {u}: {got} vs {want}");
+        }
     }
 }
