@@ -291,6 +291,20 @@ fn ident_scenario_identifies_a_light_boat_with_heavy_sway_damping() {
     }
 }
 
+/// A box corner with a 0.06 s thruster lag (three log samples) on a light
+/// surge and yaw axis: an early pass drove the log-mapped lag towards 0,
+/// where it has no gradient, and the lag was refused as "no information";
+/// each pass now starts it from at least a quarter of its start value.
+#[test]
+fn ident_scenario_identifies_a_short_thruster_lag_at_a_corner() {
+    let d = tempfile::tempdir().unwrap();
+    let mult = [0.6, 1.4, 0.6, 0.6, 0.6, 1.4, 0.6];
+    let got = identify_truth_point(d.path(), mult, 100);
+    if let Some(m) = floor_misses(mult, &got) {
+        panic!("{m}");
+    }
+}
+
 /// Points across the box of the floor (every multiplier in [0.6, 1.4]),
 /// through the CLI as a user runs it; among them the two points a single
 /// pair of turning circles left at d22 +20.5 % and d33 +14.0 %, and a

@@ -317,6 +317,9 @@ const QUAD_BARRIER: f64 = 300.0;
 /// Lowest log-mapped deadband a parameter pass starts from: ln(1/4), a
 /// quarter of the 2 N start.
 const DEADBAND_FLOOR_THETA: f64 = -1.386_294_361_119_890_6;
+/// Lowest log-mapped thruster lag a parameter pass starts from: ln(1/4),
+/// a quarter of the start (0.025 s from the default 0.1 s).
+const LAG_FLOOR_THETA: f64 = DEADBAND_FLOOR_THETA;
 /// 95 % two-sided normal quantile.
 const Z95: f64 = 1.96;
 /// Velocities the simulation may reach before it counts as blown up (m/s, rad/s):
@@ -948,6 +951,12 @@ pub fn fit(data: &[Segment], setup: &FitSetup) -> Fit {
             // each pass starts it from at least a quarter of the typical band.
             if let Some(j) = problem.free.iter().position(|&i| i == ix::DB) {
                 problem.theta[j] = problem.theta[j].max(DEADBAND_FLOOR_THETA);
+            }
+            // The same for the thruster lag: a lag well under one log
+            // period changes the prediction by almost nothing, so a pass
+            // that drove it towards 0 would keep it there.
+            if let Some(j) = problem.free.iter().position(|&i| i == ix::TAU) {
+                problem.theta[j] = problem.theta[j].max(LAG_FLOOR_THETA);
             }
         }
         let (solved, report) = LevenbergMarquardt::new()
