@@ -265,6 +265,15 @@ fn identify_truth_point(dir: &Path, mult: [f64; 7], seed: u64) -> Result<[f64; 7
     }))
 }
 
+/// Panics naming the misses when the truth point `mult` (world `seed`) does
+/// not meet the floor.
+fn assert_identified(mult: [f64; 7], seed: u64) {
+    let d = tempfile::tempdir().unwrap();
+    if let Some(m) = floor_misses(mult, &identify_truth_point(d.path(), mult, seed)) {
+        panic!("{m}");
+    }
+}
+
 fn floor_misses(mult: [f64; 7], got: &Result<[f64; 7], String>) -> Option<String> {
     match got {
         Err(e) => Some(format!("{mult:?} refused: {e}")),
@@ -283,12 +292,7 @@ fn floor_misses(mult: [f64; 7], got: &Result<[f64; 7], String>) -> Option<String
 /// and m22, d22, d22q were refused; the full-thrust pair sways it enough.
 #[test]
 fn ident_scenario_identifies_a_light_boat_with_heavy_sway_damping() {
-    let d = tempfile::tempdir().unwrap();
-    let mult = [0.65, 1.16, 1.12, 1.39, 1.26, 0.83, 0.91];
-    let got = identify_truth_point(d.path(), mult, 700);
-    if let Some(m) = floor_misses(mult, &got) {
-        panic!("{m}");
-    }
+    assert_identified([0.65, 1.16, 1.12, 1.39, 1.26, 0.83, 0.91], 700);
 }
 
 /// A box corner with a 0.06 s thruster lag (three log samples) on a light
@@ -297,12 +301,7 @@ fn ident_scenario_identifies_a_light_boat_with_heavy_sway_damping() {
 /// each pass now starts it from at least a quarter of its start value.
 #[test]
 fn ident_scenario_identifies_a_short_thruster_lag_at_a_corner() {
-    let d = tempfile::tempdir().unwrap();
-    let mult = [0.6, 1.4, 0.6, 0.6, 0.6, 1.4, 0.6];
-    let got = identify_truth_point(d.path(), mult, 100);
-    if let Some(m) = floor_misses(mult, &got) {
-        panic!("{m}");
-    }
+    assert_identified([0.6, 1.4, 0.6, 0.6, 0.6, 1.4, 0.6], 100);
 }
 
 /// Points across the box of the floor (every multiplier in [0.6, 1.4]),

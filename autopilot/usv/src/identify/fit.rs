@@ -314,12 +314,15 @@ pub const MIN_YAW_RAD_S: f64 = 0.1;
 /// quadratic term against a large linear one (a drag curve that bends the
 /// wrong way, seen with little sway: d22q -587 against d22 +110 %).
 const QUAD_BARRIER: f64 = 300.0;
-/// Lowest log-mapped deadband a parameter pass starts from: ln(1/4), a
-/// quarter of the 2 N start.
-const DEADBAND_FLOOR_THETA: f64 = -1.386_294_361_119_890_6;
-/// Lowest log-mapped thruster lag a parameter pass starts from: ln(1/4),
-/// a quarter of the start (0.025 s from the default 0.1 s).
-const LAG_FLOOR_THETA: f64 = DEADBAND_FLOOR_THETA;
+/// Log-mapped parameters whose effect vanishes near 0 (the deadband, the
+/// thruster lag: a lag well under one log period changes the prediction by
+/// almost nothing), so a pass that drove one there would hold it there for
+/// good; each pass after the first restarts them from at least
+/// [`RESTART_FLOOR_THETA`].
+const RESTARTED_AT_FLOOR: [usize; 2] = [ix::DB, ix::TAU];
+/// ln(1/4): a quarter of the start (0.5 N of the 2 N deadband start,
+/// 0.025 s of the default 0.1 s lag).
+const RESTART_FLOOR_THETA: f64 = -1.386_294_361_119_890_6;
 /// 95 % two-sided normal quantile.
 const Z95: f64 = 1.96;
 /// Velocities the simulation may reach before it counts as blown up (m/s, rad/s):
@@ -946,17 +949,10 @@ pub fn fit(data: &[Segment], setup: &FitSetup) -> Fit {
             // their windows with the parameters of the pass before, rather
             // than read off one noisy logged sample each.
             problem.fit_starts();
-            // The deadband's log mapping has no gradient near 0: a pass that
-            // drove it there (noisy starts) would hold it there for good, so
-            // each pass starts it from at least a quarter of the typical band.
-            if let Some(j) = problem.free.iter().position(|&i| i == ix::DB) {
-                problem.theta[j] = problem.theta[j].max(DEADBAND_FLOOR_THETA);
-            }
-            // The same for the thruster lag: a lag well under one log
-            // period changes the prediction by almost nothing, so a pass
-            // that drove it towards 0 would keep it there.
-            if let Some(j) = problem.free.iter().position(|&i| i == ix::TAU) {
-                problem.theta[j] = problem.theta[j].max(LAG_FLOOR_THETA);
+            for i in RESTARTED_AT_FLOOR {
+                if let Some(j) = problem.free.iter().position(|&f| f == i) {
+                    problem.theta[j] = problem.theta[j].max(RESTART_FLOOR_THETA);
+                }
             }
         }
         let (solved, report) = LevenbergMarquardt::new()
