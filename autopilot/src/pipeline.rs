@@ -196,7 +196,7 @@ impl Pipeline {
     /// ([`NavHealth::DeadReckoning`]) while the position std stays at or
     /// below NAV_DR_MAX_STD; None otherwise (motors neutral).
     pub fn steering_estimate(&self, t_s: f64) -> Option<NavEstimate> {
-        let est = self.nav.estimate(t_s)?;
+        let est = self.nav.steering_estimate(t_s, self.config.dt_s())?;
         match self.nav.health(t_s) {
             NavHealth::Ok => Some(est),
             NavHealth::DeadReckoning { .. }

@@ -50,7 +50,8 @@ pub(crate) const IMU_STEP_CAP_S: f64 = 0.5;
 /// Number of IMU intervals the observed period is the median of.
 const IMU_INTERVALS: usize = 9;
 
-/// The last few IMU intervals, for the observed IMU period.
+/// The last few intervals between samples (the observed IMU period, the
+/// observed GNSS fix period).
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub(crate) struct IntervalLog {
     intervals_s: Vec<f64>,

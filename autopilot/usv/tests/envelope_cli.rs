@@ -101,6 +101,7 @@ fn small_envelope_writes_csv_svg_table_and_marks_every_point() {
         "status",
         "truth_loop_radius",
         "hull_yaw_pole_per_s",
+        "rms_command_step_n",
     ] {
         assert!(header.iter().any(|h| h == col), "envelope.csv lacks {col}");
     }

@@ -355,6 +355,30 @@ fn three_second_gnss_dropout_on_bow_adds_at_most_2_cm() {
     );
 }
 
+/// Each 5 Hz fix steps the estimate; at 50 Hz the thruster lead (gain 4.5)
+/// turned every step into a command spike. The steering estimate hands the
+/// correction out over `fix_smoothing_s`: the command's change per tick
+/// drops by more than half (22.8 -> 9.9 N measured) at the same CG error.
+#[test]
+fn smoothed_fixes_cut_the_command_chatter_at_50_hz_without_costing_tracking() {
+    let smoothed = sim(&["--scenario", "bow", "--seed", "1"]);
+    let raw = sim(&[
+        "--scenario",
+        "bow",
+        "--seed",
+        "1",
+        "--set",
+        "pipeline.nav.fix_smoothing_s=0",
+    ]);
+    let (a, b) = (
+        f(&raw, "rms_command_step_n"),
+        f(&smoothed, "rms_command_step_n"),
+    );
+    assert!(b < 0.6 * a, "command step {b} N vs {a} N unsmoothed");
+    let (a, b) = (f(&raw, "rms_cg_error_m"), f(&smoothed, "rms_cg_error_m"));
+    assert!(b <= 1.05 * a, "CG RMS {b} m vs {a} m unsmoothed");
+}
+
 /// The paper's platform rates: a 5 Hz loop on a 5 Hz IMU (the estimator
 /// integrates 0.2 s IMU steps and feeds the unfiltered gyro rate; the old
 /// 0.05 s rate low-pass gave 1.10 m at 5 Hz). The bound is half the issue's

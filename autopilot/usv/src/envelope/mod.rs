@@ -136,6 +136,9 @@ pub struct Outcome {
     pub saturated_fraction: f64,
     /// Fraction of ticks the controller drove the motors.
     pub engaged_fraction: f64,
+    /// RMS change of the command per tick after settle_s, N (the summary's
+    /// `rms_command_step_n`).
+    pub rms_command_step_n: f64,
 }
 
 impl Outcome {
@@ -215,6 +218,7 @@ fn fly(
         max_cg_error_m: f64::NAN,
         saturated_fraction: f64::NAN,
         engaged_fraction: f64::NAN,
+        rms_command_step_n: f64::NAN,
     };
     if let Err(e) = s.validate() {
         out.status = Status::Refused(e.to_string());
@@ -227,6 +231,7 @@ fn fly(
             out.max_cg_error_m = m.max_cg_error_m;
             out.saturated_fraction = m.saturated_fraction;
             out.engaged_fraction = m.engaged_fraction;
+            out.rms_command_step_n = m.rms_command_step_n;
             out.status = if let Some(why) = &m.diverged_reason {
                 Status::Diverged(why.clone())
             } else if m.engaged_fraction == 0.0 {
@@ -655,6 +660,7 @@ fn write_csv(path: &Path, outcomes: &[Outcome], report: &Report) -> Result<(), C
         "floor_m",
         "meets_floors",
         "reason",
+        "rms_command_step_n",
     ]);
     w.write_record(&header).map_err(|e| io(path, e))?;
     for (i, o) in outcomes.iter().enumerate() {
@@ -685,6 +691,7 @@ fn write_csv(path: &Path, outcomes: &[Outcome], report: &Report) -> Result<(), C
             format!("{}", o.floor_m()),
             report.meets[i].map_or(String::new(), |b| b.to_string()),
             reason,
+            format!("{}", o.rms_command_step_n),
         ]);
         w.write_record(&rec).map_err(|e| io(path, e))?;
     }

@@ -52,6 +52,10 @@ pub struct Summary {
     pub rms_observer_error_n: f64,
     /// Largest thrust asked of one thruster, N.
     pub max_thrust_n: f64,
+    /// RMS change of the commanded thrust from one tick to the next, both
+    /// sides pooled, for t >= settle_s, N: how much the command chatters
+    /// (what the ESCs and propellers feel; 0 for a steady command).
+    pub rms_command_step_n: f64,
     /// Fraction of ticks whose output was at its limits: the allocator
     /// limited the request, or a thruster was commanded at its forward or
     /// reverse limit (the baseline clamps before allocation, so this counts
@@ -168,6 +172,7 @@ impl Summary {
                 .iter()
                 .map(|r| r.cmd_left_n.abs().max(r.cmd_right_n.abs()))
                 .fold(0.0, f64::max),
+            rms_command_step_n: rms_command_step_n(&tail),
             saturated_fraction: saturated_ticks as f64 / rows.len().max(1) as f64,
             energy_j,
             collisions: rows.last().map_or(0, |r| r.contacts),
@@ -187,6 +192,23 @@ impl Summary {
             },
         }
     }
+}
+
+/// RMS over consecutive rows of the command's change per side, pooled, N.
+fn rms_command_step_n(rows: &[&Row]) -> f64 {
+    let steps: Vec<f64> = rows
+        .windows(2)
+        .flat_map(|w| {
+            [
+                w[1].cmd_left_n - w[0].cmd_left_n,
+                w[1].cmd_right_n - w[0].cmd_right_n,
+            ]
+        })
+        .collect();
+    if steps.is_empty() {
+        return 0.0;
+    }
+    (steps.iter().map(|d| d * d).sum::<f64>() / steps.len() as f64).sqrt()
 }
 
 fn io(path: &Path, e: impl std::fmt::Display) -> CliError {
