@@ -1,5 +1,6 @@
 //! `usv tune` end to end on a small problem CI can afford (an 8 s circle,
-//! a +-15 % box, eight draws per candidate, three generations of six;
+//! a +-15 % box, eight draws per candidate, three generations of six,
+//! 64 held-out draws;
 //! lockstep simulated time):
 //! the tuned gains beat the shipped ones on held-out draws, what is written
 //! passes the validation and loads back through `usv sim --params`, the
@@ -68,10 +69,12 @@ fn tune(dir: &Path, vessel: &Path, scenario: &Path, jobs: &str) -> Value {
         "0.15",
         "--runs",
         "8",
-        // Sixteen held-out draws: the p90 of eight is one draw's CG RMS,
-        // too noisy to tell two gain sets 5-10 % apart.
+        // 64 held-out draws: the p90 of 16 is the second-worst draw, and
+        // two outlier draws (0.20-0.26 m for any gains) decide it (16 gave
+        // p90 0.224 tuned against 0.200 shipped while the tuned mean was
+        // 20 % lower; 64 give 0.082 against 0.106).
         "--holdout",
-        "16",
+        "64",
         "--generations",
         "3",
         "--population",
