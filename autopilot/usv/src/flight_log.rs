@@ -27,7 +27,8 @@ pub struct Row {
     pub v_m_s: f64,
     /// True yaw rate, rad/s (NaN on a real boat).
     pub r_rad_s: f64,
-    /// Estimated CG north the controller used, m (NaN when none).
+    /// Estimated CG north, the estimator's own (the controller steers by it
+    /// with the fix corrections spread over `fix_smoothing_s`), m (NaN when none).
     pub est_north_m: f64,
     /// Estimated CG east, m (NaN when none).
     pub est_east_m: f64,
@@ -70,7 +71,7 @@ pub struct Row {
     pub neutral: bool,
     /// Contact events so far (0 on a real boat).
     pub contacts: u64,
-    /// Estimated surge velocity the controller used, m/s (NaN when none).
+    /// Estimated surge velocity, m/s (NaN when none).
     pub est_u_m_s: f64,
     /// Estimated sway velocity over ground, m/s (NaN when none).
     pub est_v_m_s: f64,

@@ -586,7 +586,7 @@ fn vehicle_health(
     )
 }
 
-/// The flight-log row of one tick: what the controller used and sent; the
+/// The flight-log row of one tick: the estimate, what the controller sent; the
 /// truth columns stay NaN (SITL writes the truth to `truth.csv`).
 fn flight_row(
     t_s: f64,
@@ -597,8 +597,11 @@ fn flight_row(
     (mode, armed, ident_phase): (autopilot::vehicle::Mode, bool, &'static str),
     raw: &RawSamples,
 ) -> Row {
-    let est = out.state.and_then(|_| pipeline.steering_estimate(t_s));
-    let s = out.state;
+    // The filter's own estimate, not the steering output whose fix
+    // corrections lag by fix_smoothing_s (`usv identify` fits this log);
+    // the exact state when the tick had no estimator behind it.
+    let est = out.state.and_then(|_| pipeline.estimator().estimate(t_s));
+    let s = out.state.map(|st| est.map_or(st, |e| e.state));
     let nan = f64::NAN;
     let engaged = !out.neutral && reference.is_some();
     let mut row = Row {

@@ -304,6 +304,16 @@ fn ident_scenario_identifies_a_short_thruster_lag_at_a_corner() {
     assert_identified([0.6, 1.4, 0.6, 0.6, 0.6, 1.4, 0.6], 100);
 }
 
+/// The log carries the filter's estimate, not the controller's steering
+/// output: that one takes each GNSS fix's correction over
+/// `fix_smoothing_s`, and a fit on it read the lag as the hull's (this
+/// corner gave thruster lag -21.7 %, m22 -22.2 %, m33 +10.9 %; on the
+/// filter's estimate every floored number is within 6 %).
+#[test]
+fn ident_log_is_the_filters_estimate_so_smoothing_does_not_bias_the_fit() {
+    assert_identified([0.6, 1.4, 0.6, 0.6, 1.4, 0.6, 1.4], 103);
+}
+
 /// Points across the box of the floor (every multiplier in [0.6, 1.4]),
 /// through the CLI as a user runs it; among them the two points a single
 /// pair of turning circles left at d22 +20.5 % and d33 +14.0 %, and a

@@ -327,14 +327,17 @@ pub fn simulate_with(scenario: &Scenario, contact_gate: bool) -> Result<Run, Cli
         let applied = plant.applied_thrust_n();
         let tau_d = plant.disturbance_body();
         let cg = Vector2::new(truth.north_m, truth.east_m);
-        // The stds of the estimate the controller steered by (exact: none).
-        let (pos_std, psi_std) = match (scenario.state, out.state) {
-            (_, None) => (f64::NAN, f64::NAN),
-            (StateFrom::Exact, Some(_)) => (0.0, 0.0),
+        // The estimate logged: the filter's own (not the steering output,
+        // whose fix corrections lag by fix_smoothing_s: a fit on it would
+        // read that lag as the hull's), with its stds; exact: the state.
+        let (logged, pos_std, psi_std) = match (scenario.state, out.state) {
+            (_, None) => (None, f64::NAN, f64::NAN),
+            (StateFrom::Exact, Some(s)) => (Some(s), 0.0, 0.0),
             (StateFrom::Estimator, Some(_)) => pipeline
-                .steering_estimate(t)
-                .map_or((f64::NAN, f64::NAN), |e| {
-                    (e.position_std_m, e.heading_std_rad)
+                .estimator()
+                .estimate(t)
+                .map_or((None, f64::NAN, f64::NAN), |e| {
+                    (Some(e.state), e.position_std_m, e.heading_std_rad)
                 }),
         };
         let mut row = Row {
@@ -345,9 +348,9 @@ pub fn simulate_with(scenario: &Scenario, contact_gate: bool) -> Result<Run, Cli
             u_m_s: truth.u_m_s,
             v_m_s: truth.v_m_s,
             r_rad_s: truth.r_rad_s,
-            est_north_m: out.state.map_or(f64::NAN, |s| s.north_m),
-            est_east_m: out.state.map_or(f64::NAN, |s| s.east_m),
-            est_psi_rad: out.state.map_or(f64::NAN, |s| s.psi_rad),
+            est_north_m: logged.map_or(f64::NAN, |s| s.north_m),
+            est_east_m: logged.map_or(f64::NAN, |s| s.east_m),
+            est_psi_rad: logged.map_or(f64::NAN, |s| s.psi_rad),
             ref_north_m: r.map_or(f64::NAN, |r| r.pos_m.x),
             ref_east_m: r.map_or(f64::NAN, |r| r.pos_m.y),
             cg_error_m: r.map_or(f64::NAN, |r| (cg - r.pos_m).norm()),
@@ -370,9 +373,9 @@ pub fn simulate_with(scenario: &Scenario, contact_gate: bool) -> Result<Run, Cli
             saturated: out.saturated,
             neutral: out.neutral,
             contacts: plant.contact_stats().events,
-            est_u_m_s: out.state.map_or(f64::NAN, |s| s.u_m_s),
-            est_v_m_s: out.state.map_or(f64::NAN, |s| s.v_m_s),
-            est_r_rad_s: out.state.map_or(f64::NAN, |s| s.r_rad_s),
+            est_u_m_s: logged.map_or(f64::NAN, |s| s.u_m_s),
+            est_v_m_s: logged.map_or(f64::NAN, |s| s.v_m_s),
+            est_r_rad_s: logged.map_or(f64::NAN, |s| s.r_rad_s),
             est_pos_std_m: pos_std,
             est_psi_std_rad: psi_std,
             mode: if scenario.ident {
