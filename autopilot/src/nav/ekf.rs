@@ -69,12 +69,15 @@ impl IntervalLog {
     /// A median, so lost samples (long intervals) and bursts (short ones)
     /// do not move it.
     pub(crate) fn median_s(&self) -> Option<f64> {
-        if self.intervals_s.is_empty() {
+        // On the stack: the steering estimate asks every control tick.
+        let n = self.intervals_s.len().min(IMU_INTERVALS);
+        if n == 0 {
             return None;
         }
-        let mut v = self.intervals_s.clone();
-        v.sort_by(f64::total_cmp);
-        Some(v[v.len() / 2])
+        let mut v = [0.0; IMU_INTERVALS];
+        v[..n].copy_from_slice(&self.intervals_s[..n]);
+        v[..n].sort_by(f64::total_cmp);
+        Some(v[n / 2])
     }
 }
 

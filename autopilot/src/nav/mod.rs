@@ -842,9 +842,13 @@ impl From<Applied> for GnssOutcome {
     }
 }
 
-/// The filter-state components the output smoothing acts on.
+/// The filter-state components the output smoothing acts on, in the order
+/// of [`FixOffset::x`].
+const SMOOTHED: [usize; 5] = [N, E, PSI, VN, VE];
+
+/// Those components of `x`.
 fn output_part(x: &ekf::Vx) -> [f64; 5] {
-    [x[N], x[E], x[PSI], x[VN], x[VE]]
+    SMOOTHED.map(|k| x[k])
 }
 
 /// One entry of the latency log.
@@ -909,11 +913,38 @@ struct FixOffset {
 impl FixOffset {
     /// The offset at `t_s` (never grows: before `time_s` it is the full one).
     fn at(&self, t_s: f64, tau_s: f64) -> [f64; 5] {
-        if tau_s <= 0.0 || self.x.iter().all(|v| *v == 0.0) {
+        if tau_s <= 0.0 {
             return [0.0; 5];
         }
         let k = (-(t_s - self.time_s).max(0.0) / tau_s).exp();
         self.x.map(|v| v * k)
+    }
+
+    /// The offset after a fix at `t_s` moved the filter's [`output_part`]
+    /// from `before` to `after`: the output stays where it was and takes the
+    /// jump over `tau_s`. None when a component jumped beyond
+    /// [`FIX_SMOOTHING_MAX_JUMP`] (handed out at once).
+    fn after_fix(&self, before: [f64; 5], after: [f64; 5], t_s: f64, tau_s: f64) -> Option<Self> {
+        let jump: [f64; 5] = std::array::from_fn(|i| {
+            let d = after[i] - before[i];
+            if SMOOTHED[i] == PSI {
+                crate::state::wrap_pi(d)
+            } else {
+                d
+            }
+        });
+        if jump
+            .iter()
+            .zip(FIX_SMOOTHING_MAX_JUMP)
+            .any(|(j, m)| j.abs() > m)
+        {
+            return None;
+        }
+        let held = self.at(t_s, tau_s);
+        Some(Self {
+            x: std::array::from_fn(|i| held[i] - jump[i]),
+            time_s: t_s,
+        })
     }
 }
 
@@ -1200,34 +1231,18 @@ impl Estimator {
     /// Places a GNSS sample with time <= the core's time into the log and
     /// replays everything after it.
     fn insert_gnss(&mut self, g: GnssSample) -> Result<GnssOutcome, NavError> {
-        let before = (
-            self.core.initialised,
-            self.core.t_s,
-            output_part(&self.core.x),
-        );
+        let (was_initialised, t_before) = (self.core.initialised, self.core.t_s);
+        let before = output_part(&self.core.x);
         let out = self.insert_gnss_now(g)?;
         let tau = self.config.fix_smoothing_s;
-        let after = output_part(&self.core.x);
-        let mut jump = [0.0; 5];
-        for (i, j) in jump.iter_mut().enumerate() {
-            let d = after[i] - before.2[i];
-            *j = if i == 2 { crate::state::wrap_pi(d) } else { d };
-        }
-        let small = jump
-            .iter()
-            .zip(FIX_SMOOTHING_MAX_JUMP)
-            .all(|(j, m)| j.abs() <= m);
         let fused = matches!(out, GnssOutcome::Fused { .. });
-        self.fix_offset = if fused && small && tau > 0.0 && before.0 && self.core.t_s == before.1 {
-            // The output stays where it was and takes the jump over tau.
-            let held = self.fix_offset.at(self.core.t_s, tau);
-            FixOffset {
-                x: std::array::from_fn(|i| held[i] - jump[i]),
-                time_s: self.core.t_s,
-            }
+        let smoothed = if fused && tau > 0.0 && was_initialised && self.core.t_s == t_before {
+            let after = output_part(&self.core.x);
+            self.fix_offset.after_fix(before, after, t_before, tau)
         } else {
-            FixOffset::default()
+            None
         };
+        self.fix_offset = smoothed.unwrap_or_default();
         if fused {
             if let Some(last) = self.last_fix_s.filter(|l| g.time_s > *l) {
                 self.fix_intervals.push(g.time_s - last);
@@ -1237,6 +1252,7 @@ impl Estimator {
         Ok(out)
     }
 
+    /// [`Estimator::insert_gnss`] without the output smoothing's bookkeeping.
     fn insert_gnss_now(&mut self, g: GnssSample) -> Result<GnssOutcome, NavError> {
         if g.time_s >= self.core.t_s {
             // Exactly now (the newest event's time).
@@ -1350,8 +1366,8 @@ impl Estimator {
         let lim = self.imu_timeout_s(&self.config.limits);
         let dt = (t_s - c.t_s).clamp(-lim, lim);
         let mut x = c.x;
-        for (i, k) in [N, E, PSI, VN, VE].into_iter().enumerate() {
-            x[k] += off[i];
+        for (k, o) in SMOOTHED.into_iter().zip(off) {
+            x[k] += o;
         }
         // The bias-corrected gyro, unfiltered: a low-pass here would put its
         // delay inside the control loop (with the observer's momentum

@@ -216,7 +216,7 @@ enum Input {
 }
 
 /// Truth at an IMU time.
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 struct Truth {
     t: f64,
     s: VesselState,
@@ -328,6 +328,11 @@ struct Run {
 }
 
 fn run(sc: &Scenario) -> Run {
+    run_reading(sc, |nav, t| nav.estimate(t))
+}
+
+/// As [`run`], with `read` giving the estimate recorded at each IMU sample.
+fn run_reading(sc: &Scenario, read: impl Fn(&Estimator, f64) -> Option<NavEstimate>) -> Run {
     let (inputs, truth) = generate(sc);
     let mut nav = Estimator::new(sc.config.clone()).unwrap();
     let mut points = Vec::with_capacity(truth.len());
@@ -339,7 +344,7 @@ fn run(sc: &Scenario) -> Run {
                 let tr = truth[ti];
                 ti += 1;
                 assert_eq!(tr.t, s.time_s);
-                points.push((tr, nav.estimate(s.time_s), nav.health(s.time_s)));
+                points.push((tr, read(&nav, s.time_s), nav.health(s.time_s)));
             }
             Input::Gnss(g) => {
                 nav.update_gnss(&g).unwrap();
@@ -1486,83 +1491,45 @@ fn imu_step_limit_follows_the_observed_rate_and_is_capped() {
 
 // ------------------------------------------------------------ smoothed output
 
-/// Like [`run`], with the steering estimate for a loop ticking every
-/// `loop_period_s` next to the filter's at every IMU sample.
-fn run_steering(sc: &Scenario, loop_period_s: f64) -> Vec<(Truth, NavEstimate, NavEstimate)> {
-    let (inputs, truth) = generate(sc);
-    let mut nav = Estimator::new(sc.config.clone()).unwrap();
-    let mut out = Vec::new();
-    let mut ti = 0;
-    for input in inputs {
-        match input {
-            Input::Imu(s) => {
-                nav.predict_imu(&s).unwrap();
-                let tr = truth[ti];
-                ti += 1;
-                if let (Some(raw), Some(steer)) = (
-                    nav.estimate(s.time_s),
-                    nav.steering_estimate(s.time_s, loop_period_s),
-                ) {
-                    out.push((tr, raw, steer));
-                }
-            }
-            Input::Gnss(g) => {
-                nav.update_gnss(&g).unwrap();
-            }
-        }
-    }
-    out
+/// [`run`] on the steering estimate of a loop ticking every `loop_period_s`.
+fn run_steering(sc: &Scenario, loop_period_s: f64) -> Run {
+    run_reading(sc, |nav, t| nav.steering_estimate(t, loop_period_s))
 }
 
-/// After settling: the RMS change of the velocity over ground from the
-/// tick of a fix to the next one (the fix is fused in between), and the per-axis
-/// position and velocity RMS errors against the truth.
-fn step_and_error(
-    points: &[(Truth, NavEstimate, NavEstimate)],
-    gnss_period_s: f64,
-    steering: bool,
-) -> (f64, f64, f64) {
-    let est = |p: &(Truth, NavEstimate, NavEstimate)| if steering { p.2 } else { p.1 };
-    let tail: Vec<_> = points.iter().filter(|p| p.0.t >= SETTLED_S).collect();
-    let n = tail.len() as f64;
+/// After settling, the RMS change of the velocity over ground from the
+/// tick of a fix to the next one (the fix is fused in between).
+fn velocity_step_at_fixes(r: &Run, gnss_period_s: f64) -> f64 {
+    let tail: Vec<_> = r.points.iter().filter(|p| p.0.t >= SETTLED_S).collect();
     let at_fix = |t: f64| ((t / gnss_period_s) - (t / gnss_period_s).round()).abs() < 1e-6;
     let steps: Vec<f64> = tail
         .windows(2)
         // The fix at w[0]'s time arrives after that tick's estimate.
         .filter(|w| at_fix(w[0].0.t))
         .map(|w| {
-            (Vector2::from(est(w[1]).velocity_ne_m_s) - Vector2::from(est(w[0]).velocity_ne_m_s))
-                .norm_squared()
+            let v = |p: &(Truth, Option<NavEstimate>, NavHealth)| {
+                Vector2::from(p.1.expect("estimate after the first fix").velocity_ne_m_s)
+            };
+            (v(w[1]) - v(w[0])).norm_squared()
         })
         .collect();
-    let step = (steps.iter().sum::<f64>() / steps.len() as f64).sqrt();
-    let pos = (tail
-        .iter()
-        .map(|p| (est(p).state.position() - p.0.s.position()).norm_squared())
-        .sum::<f64>()
-        / (2.0 * n))
-        .sqrt();
-    let vel = (tail
-        .iter()
-        .map(|p| (Vector2::from(est(p).velocity_ne_m_s) - p.0.s.velocity_ne()).norm_squared())
-        .sum::<f64>()
-        / (2.0 * n))
-        .sqrt();
-    (step, pos, vel)
+    (steps.iter().sum::<f64>() / steps.len() as f64).sqrt()
 }
 
 #[test]
 fn steering_estimate_spreads_each_fix_over_the_ticks_between_fixes() {
     // 50 Hz control on 5 Hz GNSS: ten ticks per fix.
     let sc = Scenario::new(weaving);
-    let points = run_steering(&sc, 0.02);
+    let (raw, steer) = (run(&sc), run_steering(&sc, 0.02));
     let gnss_period_s = 1.0 / sc.gnss_hz;
-    let (raw_step, raw_pos, raw_vel) = step_and_error(&points, gnss_period_s, false);
-    let (step, pos, vel) = step_and_error(&points, gnss_period_s, true);
-    eprintln!(
-        "velocity step at a fix {raw_step:.4} -> {step:.4} m/s; pos {raw_pos:.4} -> {pos:.4} m; \
-         vel {raw_vel:.4} -> {vel:.4} m/s"
+    let (raw_step, step) = (
+        velocity_step_at_fixes(&raw, gnss_period_s),
+        velocity_step_at_fixes(&steer, gnss_period_s),
     );
+    let (a, b) = (
+        stats(&raw, SETTLED_S, sc.duration_s),
+        stats(&steer, SETTLED_S, sc.duration_s),
+    );
+    eprintln!("velocity step at a fix {raw_step:.4} -> {step:.4} m/s; {a:?} -> {b:?}");
     // Across a fix the filter's output jumps by the correction (about
     // 0.02 m/s here) on top of one tick's IMU noise (about 0.008 m/s, the
     // same at every other tick); the steering output is continuous there
@@ -1570,31 +1537,22 @@ fn steering_estimate_spreads_each_fix_over_the_ticks_between_fixes() {
     assert!(step < 0.6 * raw_step, "{step} vs {raw_step}");
     // The delay costs little: still within the GNSS noise, as the filter.
     assert!(
-        pos < sc.gnss_pos_std_m && pos < 1.2 * raw_pos,
-        "{pos} vs {raw_pos}"
+        b.pos_rms_m < sc.gnss_pos_std_m && b.pos_rms_m < 1.2 * a.pos_rms_m,
+        "{b:?} vs {a:?}"
     );
     assert!(
-        vel < sc.gnss_vel_std_m_s && vel < 1.2 * raw_vel,
-        "{vel} vs {raw_vel}"
+        b.vel_ne_rms_m_s < sc.gnss_vel_std_m_s && b.vel_ne_rms_m_s < 1.2 * a.vel_ne_rms_m_s,
+        "{b:?} vs {a:?}"
     );
-    // Only the output: the filter's own estimate is what it was.
-    let plain = run(&sc);
-    let raw: Vec<_> = plain.points.iter().filter_map(|p| p.1).collect();
-    assert_eq!(raw.len(), points.len());
-    assert!(raw.iter().zip(&points).all(|(a, p)| *a == p.1));
 }
 
 #[test]
 fn steering_estimate_is_the_filter_when_the_loop_is_as_slow_as_the_fixes() {
     // 5 Hz control on 5 Hz GNSS: every tick is a fix, nothing to spread.
     let sc = Scenario::new(weaving);
-    for (_, raw, steer) in run_steering(&sc, 0.2) {
-        assert_eq!(raw, steer);
-    }
+    assert_eq!(run(&sc).points, run_steering(&sc, 0.2).points);
     // Smoothing off: the same at 50 Hz.
     let mut off = Scenario::new(weaving);
     off.config.fix_smoothing_s = 0.0;
-    for (_, raw, steer) in run_steering(&off, 0.02) {
-        assert_eq!(raw, steer);
-    }
+    assert_eq!(run(&off).points, run_steering(&off, 0.02).points);
 }
