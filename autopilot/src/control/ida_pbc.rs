@@ -55,6 +55,9 @@
 //! k tau_r,max. The tracked point stays C2 (its velocity and acceleration
 //! come from the filter state), the law is unchanged, and where the
 //! reference is infeasible the CG leaves p_d by the least turn it must.
+//! The filter runs in sub-steps of w h <= 0.1 within a period, so that at
+//! 5 Hz it has no sample-to-sample mode of its own
+//! (`IdaPbcController::heading_interval`).
 //!
 //! ## Bounded potential (`zeta_sat_m`)
 //! The quadratic potential zeta^T Kd zeta asks a desired speed and turn
@@ -302,6 +305,38 @@ impl IdaPbcController {
         )
     }
 
+    /// The shift heading one interval `dt_s` on. Within it the filter is
+    /// driven by the raw heading it last saw, extrapolated with its rate and
+    /// acceleration, in steps of at most w h = [`HEADING_STEP_WT`]: one step
+    /// of 0.2 s at 4 rad/s (w Ts = 0.8, 5 Hz) gives the discrete filter a
+    /// mode at -0.49, a sample-to-sample oscillation the continuous filter
+    /// does not have, and with the sway estimate in the raw heading it locked
+    /// a light, heavily damped hull into a full-moment relay (5.6 m on
+    /// `circle`). The first step uses the acceleration set last tick, so with
+    /// one step (w Ts <= 0.1: 4 rad/s at 50 Hz) nothing changes.
+    fn heading_interval(&self, mut h: ShiftHeading, dt_s: f64) -> ShiftHeading {
+        let w = self.gains.cg_comp_heading_bw_rad_s;
+        let n = (dt_s * w / HEADING_STEP_WT).ceil().clamp(1.0, 64.0);
+        let step = dt_s / n;
+        let [psi0, rate0, accel0] = h.raw;
+        for j in 0..n as usize {
+            if j > 0 {
+                let t = j as f64 * step;
+                let raw = (
+                    psi0 + t * rate0 + 0.5 * t * t * accel0,
+                    rate0 + t * accel0,
+                    accel0,
+                );
+                h.accel_rad_s2 = self.heading_accel(&h, raw);
+            }
+            h.psi_rad =
+                wrap_pi(h.psi_rad + step * h.rate_rad_s + 0.5 * step * step * h.accel_rad_s2);
+            h.rate_rad_s += step * h.accel_rad_s2;
+        }
+        h.accel_rad_s2 = 0.0;
+        h
+    }
+
     /// Advances the feasible shift heading over `dt_s` with last step's
     /// acceleration, then sets the new one; started on the raw heading.
     fn advance_heading(&mut self, input: &ControlInput, dt_s: f64) {
@@ -315,21 +350,18 @@ impl IdaPbcController {
             return;
         };
         let mut h = match self.head {
-            Some(h) if dt_s.is_finite() && dt_s > 0.0 && dt_s <= 0.5 => ShiftHeading {
-                psi_rad: wrap_pi(
-                    h.psi_rad + dt_s * h.rate_rad_s + 0.5 * dt_s * dt_s * h.accel_rad_s2,
-                ),
-                rate_rad_s: h.rate_rad_s + dt_s * h.accel_rad_s2,
-                accel_rad_s2: 0.0,
-            },
+            Some(h) if dt_s.is_finite() && dt_s > 0.0 && dt_s <= 0.5 => {
+                self.heading_interval(h, dt_s)
+            }
             Some(h) => h,
             None => ShiftHeading {
                 psi_rad: raw.0,
                 rate_rad_s: raw.1,
-                accel_rad_s2: 0.0,
+                ..ShiftHeading::default()
             },
         };
         h.accel_rad_s2 = self.heading_accel(&h, raw);
+        h.raw = [raw.0, raw.1, raw.2];
         self.head = Some(h);
     }
 
@@ -601,7 +633,14 @@ pub struct ShiftHeading {
     pub rate_rad_s: f64,
     /// psi_s_ddot commanded for the next interval, rad/s^2.
     pub accel_rad_s2: f64,
+    /// The raw heading chi - beta (rad, rad/s, rad/s^2) that acceleration
+    /// was set from; it drives the filter through the next interval.
+    pub raw: [f64; 3],
 }
+
+/// Largest w h of one step of the shift-heading filter (bandwidth w, step
+/// h); see `IdaPbcController::heading_interval`.
+pub const HEADING_STEP_WT: f64 = 0.1;
 
 /// Sideslip of the reference motion, for the CG compensation (module docs).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -1059,6 +1098,44 @@ mod tests {
             "feasible bow: largest |psi_s - (chi - beta)| {worst:.2e} rad, max heading jerk {jerk:.2} rad/s^3, bound {bound:.2e} rad"
         );
         assert!(worst <= bound, "{worst} rad > {bound} rad");
+    }
+
+    #[test]
+    fn shift_heading_filter_is_critically_damped_at_5_hz() {
+        // A 0.02 rad step of the raw heading (inside the yaw budget) at 5 Hz,
+        // w Ts = 0.8: the continuous filter's rate is e0 w^2 t e^{-w t}, one
+        // hump. One explicit step per period gave 0.064 rad/s after the
+        // first period against 0.029 exact, then alternated (a mode at -0.49).
+        let c = IdaPbcController::new(IdaPbcGains::default(), VesselParams::default()).unwrap();
+        let w = c.gains.cg_comp_heading_bw_rad_s;
+        let (e0, ts) = (0.02, 0.2);
+        let raw = (e0, 0.0, 0.0);
+        let mut h = ShiftHeading::default();
+        h.accel_rad_s2 = c.heading_accel(&h, raw);
+        h.raw = [raw.0, raw.1, raw.2];
+        let mut rates = vec![0.0];
+        let mut worst = 0.0f64;
+        for k in 1..=20 {
+            h = c.heading_interval(h, ts);
+            h.accel_rad_s2 = c.heading_accel(&h, raw);
+            let t = k as f64 * ts;
+            let exact = e0 * w * w * t * (-w * t).exp();
+            worst = worst.max((h.rate_rad_s - exact).abs());
+            rates.push(h.rate_rad_s);
+        }
+        let peak = e0 * w / std::f64::consts::E;
+        let turns = rates
+            .windows(3)
+            .filter(|r| (r[1] - r[0]) * (r[2] - r[1]) < 0.0)
+            .count();
+        eprintln!(
+            "5 Hz step: rate error {worst:.2e} rad/s of a {peak:.2e} rad/s peak, {turns} turn(s)"
+        );
+        assert_eq!(turns, 1, "rate not one hump: {rates:?}");
+        assert!(
+            worst <= 0.1 * peak,
+            "{worst} rad/s off the continuous filter"
+        );
     }
 
     #[test]
