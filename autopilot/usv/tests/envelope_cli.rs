@@ -189,9 +189,9 @@ fn unknown_controller_is_a_usage_error() {
 /// 50 Hz) on bow and circle, both controllers, floors enforced by `--check`.
 /// Debug build: ~2 min of CPU (136 runs of 100-120 simulated s).
 #[test]
-#[ignore = "floor not met yet (18 failures with the shipped gains, 10 where the linearised loop on the point's truth diverges): e.g. bow corner 13 (50 Hz, thrust x0.75, lag 0.35 s, \
-            0.5 m/s current, 25 m start) IDA-PBC CG RMS 4.43 m > 0.15 m; circle corner 18 (5 Hz, lightest hull, lag 0.05 s) \
-            4.20 m > 0.20 m vs LOS-PID 0.022 m; bow corner 0 (50 Hz) 0.061 m vs LOS-PID 0.047 m + 0.01 m"]
+#[ignore = "floor not met yet (7 failures with the shipped gains, 2 where the linearised loop on the point's truth diverges): e.g. bow corner 12 (50 Hz, thrust x0.75, lag 0.35 s, \
+            0.5 m/s current, 25 m start) IDA-PBC CG RMS 0.85 m > 0.15 m; circle corner 21 (5 Hz, heavy hull, lag 0.35 s) \
+            1.41 m > 0.20 m; bow corner 0 (50 Hz) 0.063 m vs LOS-PID 0.047 m + 0.01 m"]
 fn coarse_envelope_meets_the_floors() {
     let dir = tempfile::tempdir().unwrap();
     let out = usv(&[

@@ -100,6 +100,52 @@ fn bow_on_the_nominal_boat_meets_the_realistic_floors_and_beats_the_baseline() {
     );
 }
 
+/// The envelope corner that flew a period-two full-moment relay: circle at
+/// 5 Hz on the lightest hull (every mass x0.7) with dampings x1.5, maximal
+/// quadratic damping and 0.05 s thrusters at x1.1. The one-step
+/// shift-heading filter (w Ts = 0.8) had a mode at -0.49 and carried the
+/// sway estimate's alternation into the yaw moment: 5.9 m, 99.8 %
+/// saturated, against LOS-PID's 0.022 m. The envelope's floors there: CG
+/// RMS <= 0.20 m at 5 Hz and <= LOS-PID + 0.01 m.
+#[test]
+fn circle_at_5_hz_on_the_light_heavily_damped_corner_does_not_relay() {
+    let sets = [
+        "world.hull.rigid_mass_kg=46.2",
+        "world.hull.yaw_inertia_kg_m2=13.3",
+        "world.hull.added_mass_surge_kg=4.62",
+        "world.hull.added_mass_sway_kg=69.3",
+        "world.hull.added_inertia_yaw_kg_m2=24.15",
+        "world.hull.d11_n_s_m=105",
+        "world.hull.d22_n_s_m=180",
+        "world.hull.d33_n_m_s=64.05",
+        "world.hull.d11q_n_s2_m2=30",
+        "world.hull.d22q_n_s2_m2=80",
+        "world.hull.d33q_n_m_s2=20",
+        "world.thrusters.time_constant_s=0.05",
+        "world.thrusters.thrust_scale_left=1.045",
+        "world.thrusters.thrust_scale_right=1.1",
+        "world.environment.current.speed_m_s=0",
+        "pipeline.params.loop_rate_hz=5",
+    ];
+    let mut args = vec!["--scenario", "circle", "--seed", "1"];
+    for s in &sets {
+        args.extend(["--set", s]);
+    }
+    let ida = sim(&args);
+    args.extend(["--controller", "los-pid"]);
+    let base = sim(&args);
+    let (cg, cg_base) = (f(&ida, "rms_cg_error_m"), f(&base, "rms_cg_error_m"));
+    eprintln!(
+        "light damped circle at 5 Hz: IDA-PBC {cg:.4} m ({:.3} saturated), LOS-PID {cg_base:.4} m",
+        f(&ida, "saturated_fraction")
+    );
+    assert!(cg <= 0.20, "IDA-PBC CG RMS {cg} m > 0.20 m: {ida}");
+    assert!(
+        cg <= cg_base + 0.01,
+        "IDA-PBC CG RMS {cg} m > LOS-PID {cg_base} m + 0.01 m"
+    );
+}
+
 #[test]
 fn bow_on_the_truth_boat_meets_the_envelope_floor_and_beats_the_baseline() {
     // The shipped bow flies the truth boat (docs/truth-boat.md) at 50 Hz:
