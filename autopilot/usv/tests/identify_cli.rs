@@ -314,6 +314,16 @@ fn ident_log_is_the_filters_estimate_so_smoothing_does_not_bias_the_fit() {
     assert_identified([0.6, 1.4, 0.6, 0.6, 1.4, 0.6, 1.4], 103);
 }
 
+/// A heavy boat on a light, heavily damped yaw axis with slow motors: with
+/// 3 s prediction windows the estimator's slow sway error pulled the fit to
+/// m33 +16.5 %, lag -24.1 %, m22 +18.7 % (with the truth's v in the log
+/// instead, every number within 4 %); the 1.5 s windows' fitted starts take
+/// it up.
+#[test]
+fn ident_windows_take_up_the_estimates_slow_sway_error() {
+    assert_identified([1.4, 1.4, 0.6, 0.6, 1.4, 1.4, 1.4], 118);
+}
+
 /// Points across the box of the floor (every multiplier in [0.6, 1.4]),
 /// through the CLI as a user runs it; among them the two points a single
 /// pair of turning circles left at d22 +20.5 % and d33 +14.0 %, and a

@@ -514,13 +514,16 @@ impl Fit {
     }
 }
 
-/// Length of one prediction window, s: the hull state restarts from the
-/// logged estimate at the start of each (the thrust lag runs on). Long
-/// against the hull's time constants (0.3-1.5 s), short against the growth
-/// of the sway-yaw instability a twin-hull boat has above about 1 m/s
-/// (README, the default boat), which would make a free-running simulation
-/// leave the data whatever the parameters.
-pub const WINDOW_S: f64 = 3.0;
+/// Length of one prediction window, s: the hull state restarts from a
+/// fitted start at the beginning of each (the thrust lag runs on). Short
+/// against the growth of the sway-yaw instability a twin-hull boat has
+/// above about 1 m/s (README, the default boat), which would make a
+/// free-running simulation leave the data whatever the parameters, and
+/// short enough that the window's fitted start takes up the estimator's
+/// slow (coloured) velocity error: with 3 s, 6 of 96 box corners missed the
+/// floor (m33 +16 %, lag -24 %), with 1.5 s none; 1 s is too short for the
+/// yaw axis (docs/identification.md, "Windows of 1.5 s").
+pub const WINDOW_S: f64 = 1.5;
 
 /// Where one prediction window starts: its first sample and the
 /// over-ground body velocity the hull restarts from there.
