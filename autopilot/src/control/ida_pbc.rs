@@ -318,7 +318,7 @@ impl IdaPbcController {
         let w = self.gains.cg_comp_heading_bw_rad_s;
         let n = (dt_s * w / HEADING_STEP_WT).ceil().clamp(1.0, 64.0);
         let step = dt_s / n;
-        let [psi0, rate0, accel0] = h.raw;
+        let (psi0, rate0, accel0) = h.raw;
         for j in 0..n as usize {
             if j > 0 {
                 let t = j as f64 * step;
@@ -337,8 +337,9 @@ impl IdaPbcController {
         h
     }
 
-    /// Advances the feasible shift heading over `dt_s` with last step's
-    /// acceleration, then sets the new one; started on the raw heading.
+    /// Advances the feasible shift heading over `dt_s`
+    /// ([`Self::heading_interval`]), then sets its acceleration toward the
+    /// new raw heading; started on the raw heading.
     fn advance_heading(&mut self, input: &ControlInput, dt_s: f64) {
         let g = &self.gains;
         if !(g.cg_comp && g.cg_comp_yaw_frac > 0.0) || input.check().is_err() {
@@ -361,7 +362,7 @@ impl IdaPbcController {
             },
         };
         h.accel_rad_s2 = self.heading_accel(&h, raw);
-        h.raw = [raw.0, raw.1, raw.2];
+        h.raw = raw;
         self.head = Some(h);
     }
 
@@ -635,7 +636,7 @@ pub struct ShiftHeading {
     pub accel_rad_s2: f64,
     /// The raw heading chi - beta (rad, rad/s, rad/s^2) that acceleration
     /// was set from; it drives the filter through the next interval.
-    pub raw: [f64; 3],
+    pub raw: (f64, f64, f64),
 }
 
 /// Largest w h of one step of the shift-heading filter (bandwidth w, step
@@ -1112,7 +1113,7 @@ mod tests {
         let raw = (e0, 0.0, 0.0);
         let mut h = ShiftHeading::default();
         h.accel_rad_s2 = c.heading_accel(&h, raw);
-        h.raw = [raw.0, raw.1, raw.2];
+        h.raw = raw;
         let mut rates = vec![0.0];
         let mut worst = 0.0f64;
         for k in 1..=20 {
