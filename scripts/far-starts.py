@@ -1,0 +1,117 @@
+#!/usr/bin/env python3
+"""Far starts: how long the CG takes to come within 0.5 m of p_d(t).
+
+Flies `usv sim --scenario NAME` from starts on a grid of distances from
+p_d(0), bearings and headings (`--set initial.*`), and reports the last time
+the CG error was above 0.5 m (the far-start floor asks <= 25 s), the worst
+starts and every start over the floor. Starts whose run touched the shore
+(harbor's quay lies between some of them and the path) are listed apart.
+Standard library only (Python 3.11+); seconds to minutes of a release build.
+
+  python3 scripts/far-starts.py --scenario circle --rate 5
+  python3 scripts/far-starts.py --scenario circle --bearings 16:29:2 --headings=-12:13:4 --distances 25
+"""
+
+import argparse
+import csv
+import math
+import os
+import subprocess
+import sys
+import tempfile
+import tomllib
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+FLOOR_S = 25.0
+NEAR_M = 0.5
+
+
+def span(text):
+    """`a:b:step` (degrees, b exclusive) as a list."""
+    a, b, step = (int(x) for x in text.split(":"))
+    return list(range(a, b, step))
+
+
+def start_point(name):
+    """p_d(0) of a built-in scenario (circle: centre + radius at start_angle; else the first point)."""
+    sc = tomllib.loads((ROOT / "autopilot" / "usv" / "scenarios" / f"{name}.toml").read_text())
+    r = sc["reference"]
+    if r["kind"] == "circle":
+        c = r.get("center", {})
+        a = math.radians(r.get("start_angle_deg", 0.0))
+        return c.get("north", 0.0) + r["radius_m"] * math.cos(a), c.get("east", 0.0) + r["radius_m"] * math.sin(a)
+    if r["kind"] == "waypoints":
+        p = r["points"][0]
+        return p["north"], p["east"]
+    sys.exit(f"scenario `{name}`: start point of a `{r['kind']}` reference not known here")
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--usv", default=str(ROOT / "target" / "release" / "usv"))
+    ap.add_argument("--scenario", action="append", help="harbor, circle (default both)")
+    ap.add_argument("--distances", default="10,18,25", help="m, comma separated")
+    ap.add_argument("--bearings", default="0:360:20", help="deg from p_d(0), a:b:step")
+    ap.add_argument("--headings", default="0:360:45", help="deg, a:b:step")
+    ap.add_argument("--rate", type=float, help="LOOP_RATE_HZ (default: the scenario's)")
+    ap.add_argument("--seed", type=int, help="world seed (default: the scenario's)")
+    ap.add_argument("--set", action="append", default=[], help="more `usv sim --set KEY=VALUE`")
+    ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
+    args = ap.parse_args()
+
+    out = Path(tempfile.mkdtemp(prefix="far-starts-"))
+    cases = [
+        (sc, d, b, h)
+        for sc in args.scenario or ["harbor", "circle"]
+        for d in (float(x) for x in args.distances.split(","))
+        for b in span(args.bearings)
+        for h in span(args.headings)
+    ]
+    origins = {sc: start_point(sc) for sc in {c[0] for c in cases}}
+
+    def run(case):
+        sc, d, b, h = case
+        n0, e0 = origins[sc]
+        n, e = n0 + d * math.cos(math.radians(b)), e0 + d * math.sin(math.radians(b))
+        folder = out / f"{sc}-{d:g}-{b}-{h}"
+        cmd = [args.usv, "sim", "--scenario", sc, "--duration", "60", "--out", str(folder),
+               "--set", f"initial.north_m={n}", "--set", f"initial.east_m={e}", "--set", f"initial.psi_deg={h}"]
+        if args.rate:
+            cmd += ["--set", f"pipeline.params.loop_rate_hz={args.rate}"]
+        if args.seed is not None:
+            cmd += ["--set", f"world.seed={args.seed}"]
+        for s in args.set:
+            cmd += ["--set", s]
+        p = subprocess.run(cmd, capture_output=True, text=True)
+        if p.returncode not in (0, 1):
+            return case, None, False, p.stderr.strip()[-200:]
+        with open(folder / "run.csv") as f:
+            rows = list(csv.DictReader(f))
+        last = max((float(r["t_s"]) for r in rows if float(r["cg_error_m"]) > NEAR_M), default=0.0)
+        touched = any(int(r["contacts"]) > 0 for r in rows)
+        return case, last, touched, None
+
+    with ThreadPoolExecutor(args.jobs) as ex:
+        results = list(ex.map(run, cases))
+    failed = [r for r in results if r[1] is None]
+    for case, _, _, why in failed:
+        print(f"{case}: {why}")
+    for sc in sorted(origins):
+        free = sorted((r for r in results if r[0][0] == sc and r[1] is not None and not r[2]), key=lambda r: -r[1])
+        shore = [r for r in results if r[0][0] == sc and r[2]]
+        times = sorted(r[1] for r in free)
+        if not times:
+            continue
+        over = [r for r in free if r[1] > FLOOR_S]
+        print(f"{sc}: {len(free)} starts in open water, median {times[len(times) // 2]:.1f} s, "
+              f"worst {times[-1]:.2f} s; {len(over)} over {FLOOR_S:g} s; {len(shore)} touched the shore")
+        for (_, d, b, h), t, _, _ in free[:5]:
+            print(f"  {d:g} m at bearing {b} deg, heading {h} deg: {t:.2f} s")
+    print(f"run folders in {out}")
+    return 1 if failed or any(r[1] is not None and not r[2] and r[1] > FLOOR_S for r in results) else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
