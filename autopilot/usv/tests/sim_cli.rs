@@ -458,7 +458,13 @@ fn bow_at_5_hz_loop_and_5_hz_imu_tracks_within_10_cm() {
 /// Single-antenna GNSS in a 0.6 m/s current: the heading is aligned by the
 /// straight alignment run under own thrust (velocity matching, blind to
 /// the current), never from the drift; it used to align to the course of
-/// the drift (about 50 deg wrong here).
+/// the drift (about 50 deg wrong here). The 10 deg holds on this seed
+/// (9.2 deg); over world seeds 1-6 and currents towards 45, 135, 225 and
+/// 315 deg the peak is 14.7 deg (7 of 24 runs above 10 deg, the largest at
+/// the alignment itself) and 11.2 deg from 3 s after it: once aligned, the
+/// course over ground is a heading measurement whose noise model covers
+/// 0.3 m/s of current (`NavConfig::course_current_m_s`); at 0.3 m/s every
+/// run stays within 9.5 deg.
 #[test]
 fn single_antenna_in_a_0_6_m_s_current_aligns_under_thrust_within_10_deg() {
     let dir = tempfile::tempdir().unwrap();
