@@ -327,7 +327,10 @@ pub struct NavConfig {
     /// Largest current the course over ground may contain, m/s. Range [0, 5].
     /// Adds (this / speed)^2 to the course's heading variance: in a current
     /// the course differs from the heading by up to asin(current / speed),
-    /// a bias no number of fixes averages out.
+    /// a bias no number of fixes averages out. Default 0.5 m/s, the
+    /// strongest current of the envelope (with 0.3 m/s a single-antenna boat
+    /// in 0.6 m/s of current held up to 11.2 deg of heading error once
+    /// aligned, 7.8 deg with 0.5).
     pub course_current_m_s: f64,
     /// Thrust alignment (single antenna): the smallest change of GNSS
     /// velocity over a straight forward speed-up that sets the heading, m/s.
@@ -408,7 +411,7 @@ impl Default for NavConfig {
             course_min_speed_m_s: 0.5,
             course_sideslip_std_rad: 0.1,
             course_sideslip_per_yaw_rate_s: 0.5,
-            course_current_m_s: 0.3,
+            course_current_m_s: 0.5,
             align_min_speed_change_m_s: 0.3,
             align_window_s: 3.0,
             align_max_turn_rad: 0.15,

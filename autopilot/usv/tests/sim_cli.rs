@@ -458,13 +458,13 @@ fn bow_at_5_hz_loop_and_5_hz_imu_tracks_within_10_cm() {
 /// Single-antenna GNSS in a 0.6 m/s current: the heading is aligned by the
 /// straight alignment run under own thrust (velocity matching, blind to
 /// the current), never from the drift; it used to align to the course of
-/// the drift (about 50 deg wrong here). The 10 deg holds on this seed
-/// (9.2 deg); over world seeds 1-6 and currents towards 45, 135, 225 and
-/// 315 deg the peak is 14.7 deg (7 of 24 runs above 10 deg, the largest at
-/// the alignment itself) and 11.2 deg from 3 s after it: once aligned, the
-/// course over ground is a heading measurement whose noise model covers
-/// 0.3 m/s of current (`NavConfig::course_current_m_s`); at 0.3 m/s every
-/// run stays within 9.5 deg.
+/// the drift (about 50 deg wrong here). This seed peaks at 5.7 deg. Over
+/// world seeds 1-6 and currents towards 45, 135, 225 and 315 deg, 3 of 24
+/// runs go above 10 deg (11.5-14.7 deg), each within 0.2 s of the
+/// alignment, and every run stays within 7.8 deg from 3 s after it. With
+/// the course's noise model covering 0.3 m/s of current instead of 0.5
+/// (`NavConfig::course_current_m_s`) this seed peaked at 9.2 deg and the
+/// runs held up to 11.2 deg once aligned.
 #[test]
 fn single_antenna_in_a_0_6_m_s_current_aligns_under_thrust_within_10_deg() {
     let dir = tempfile::tempdir().unwrap();
