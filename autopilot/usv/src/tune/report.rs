@@ -175,12 +175,27 @@ pub fn text(
     for (k, (a, b)) in problem.knobs.iter().zip(o.shipped.iter().zip(&o.values)) {
         let _ = writeln!(s, "| {} | {a} | {b} |", k.names.join(", "));
     }
-    let _ = writeln!(
-        s,
-        "\nheld-out p90 tuned / shipped = {:.3}",
-        percentile(&o.holdout_tuned, 90.0) / percentile(&o.holdout_shipped, 90.0)
-    );
+    let ratio = percentile(&o.holdout_tuned, 90.0) / percentile(&o.holdout_shipped, 90.0);
+    let _ = writeln!(s, "\nheld-out p90 tuned / shipped = {ratio:.3}");
+    if let Some(w) = holdout_warning(ratio) {
+        let _ = writeln!(s, "\n{w}");
+    }
     s
+}
+
+/// The report's warning when the tuned gains' worst tenth of the held-out
+/// draws is worse than the shipped configuration's (ratio of their p90s
+/// above 1): the choice favours the vessel file's own boat, and a p90 over
+/// a few dozen draws is noisy (docs/tuning.md).
+fn holdout_warning(ratio: f64) -> Option<String> {
+    (ratio > 1.0).then(|| {
+        format!(
+            "WARNING: on the held-out draws the tuned gains' p90 is {ratio:.2}x the shipped \
+             configuration's: they fly the vessel file's boat as reported above, but the worst \
+             tenth of the uncertainty box worse. More --runs (or another --seed) may find a set \
+             that is not."
+        )
+    })
 }
 
 /// Writes the `.parm`, `.params`, `.svg`, `.json` and `.md` files.
@@ -295,4 +310,18 @@ fn plot(path: &Path, problem: &Problem, o: &Outcome) -> Result<(), Box<dyn std::
     }
     root.present()?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::holdout_warning;
+
+    #[test]
+    fn a_less_robust_tuned_set_is_flagged_with_its_ratio() {
+        let w = holdout_warning(1.432).expect("a ratio above 1 warns");
+        assert!(w.contains("1.43x"), "{w}");
+        assert!(w.contains("--runs"), "{w}");
+        assert_eq!(holdout_warning(0.68), None);
+        assert_eq!(holdout_warning(1.0), None);
+    }
 }
