@@ -5,7 +5,7 @@ Flies `usv sim --scenario NAME` from starts on a grid of distances from
 p_d(0), bearings and headings (`--set initial.*`), and reports the last time
 the CG error was above 0.5 m (the far-start floor asks <= 25 s), the worst
 starts and every start over the floor. Starts whose run touched the shore
-(harbor's quay lies between some of them and the path) are listed apart.
+(harbor's quay lies between some of them and the path) are counted apart.
 Standard library only (Python 3.11+); seconds to minutes of a release build.
 
   python3 scripts/far-starts.py --scenario circle --rate 5
@@ -19,7 +19,6 @@ import os
 import subprocess
 import sys
 import tempfile
-import tomllib
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -34,18 +33,13 @@ def span(text):
     return list(range(a, b, step))
 
 
-def start_point(name):
-    """p_d(0) of a built-in scenario (circle: centre + radius at start_angle; else the first point)."""
-    sc = tomllib.loads((ROOT / "autopilot" / "usv" / "scenarios" / f"{name}.toml").read_text())
-    r = sc["reference"]
-    if r["kind"] == "circle":
-        c = r.get("center", {})
-        a = math.radians(r.get("start_angle_deg", 0.0))
-        return c.get("north", 0.0) + r["radius_m"] * math.cos(a), c.get("east", 0.0) + r["radius_m"] * math.sin(a)
-    if r["kind"] == "waypoints":
-        p = r["points"][0]
-        return p["north"], p["east"]
-    sys.exit(f"scenario `{name}`: start point of a `{r['kind']}` reference not known here")
+def start_point(usv, name, folder):
+    """p_d(0) of scenario `name`, as `usv sim` itself samples it (the first row of a one-tick run)."""
+    subprocess.run([usv, "sim", "--scenario", name, "--duration", "0.02", "--out", str(folder)],
+                   capture_output=True)
+    with open(folder / "run.csv") as f:
+        row = next(csv.DictReader(f))
+    return float(row["ref_north_m"]), float(row["ref_east_m"])
 
 
 def main():
@@ -59,9 +53,17 @@ def main():
     ap.add_argument("--seed", type=int, help="world seed (default: the scenario's)")
     ap.add_argument("--set", action="append", default=[], help="more `usv sim --set KEY=VALUE`")
     ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--out", help="keep the run folders here (default: a temporary folder, removed)")
     args = ap.parse_args()
+    if args.out:
+        return sweep(args, Path(args.out))
+    with tempfile.TemporaryDirectory(prefix="far-starts-") as tmp:
+        return sweep(args, Path(tmp))
 
-    out = Path(tempfile.mkdtemp(prefix="far-starts-"))
+
+def sweep(args, out):
+    """Flies every start of `args` with run folders under `out`; 1 if one is over the floor."""
+    out.mkdir(parents=True, exist_ok=True)
     cases = [
         (sc, d, b, h)
         for sc in args.scenario or ["harbor", "circle"]
@@ -69,7 +71,7 @@ def main():
         for b in span(args.bearings)
         for h in span(args.headings)
     ]
-    origins = {sc: start_point(sc) for sc in {c[0] for c in cases}}
+    origins = {sc: start_point(args.usv, sc, out / f"{sc}-start") for sc in {c[0] for c in cases}}
 
     def run(case):
         sc, d, b, h = case
@@ -98,20 +100,21 @@ def main():
     failed = [r for r in results if r[1] is None]
     for case, _, _, why in failed:
         print(f"{case}: {why}")
+    over_floor = 0
     for sc in sorted(origins):
         free = sorted((r for r in results if r[0][0] == sc and r[1] is not None and not r[2]), key=lambda r: -r[1])
-        shore = [r for r in results if r[0][0] == sc and r[2]]
-        times = sorted(r[1] for r in free)
-        if not times:
+        if not free:
             continue
-        over = [r for r in free if r[1] > FLOOR_S]
-        print(f"{sc}: {len(free)} starts in open water, median {times[len(times) // 2]:.1f} s, "
-              f"worst {times[-1]:.2f} s; {len(over)} over {FLOOR_S:g} s; {len(shore)} touched the shore")
+        shore = sum(1 for r in results if r[0][0] == sc and r[2])
+        over = sum(1 for r in free if r[1] > FLOOR_S)
+        over_floor += over
+        print(f"{sc}: {len(free)} starts in open water, median {free[len(free) // 2][1]:.1f} s, "
+              f"worst {free[0][1]:.2f} s; {over} over {FLOOR_S:g} s; {shore} touched the shore")
         for (_, d, b, h), t, _, _ in free[:5]:
             print(f"  {d:g} m at bearing {b} deg, heading {h} deg: {t:.2f} s")
-    print(f"run folders in {out}")
-    return 1 if failed or any(r[1] is not None and not r[2] and r[1] > FLOOR_S for r in results) else 0
-
+    if args.out:
+        print(f"run folders in {out}")
+    return 1 if failed or over_floor else 0
 
 if __name__ == "__main__":
     sys.exit(main())

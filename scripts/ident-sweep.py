@@ -94,14 +94,20 @@ def main():
     ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--lag-base", type=float, help="fields mode: the lag the multiplier scales (default: the truth's)")
     ap.add_argument("--couplings", action="store_true", help="fields mode: scale m23, d23, d32 too")
-    ap.add_argument("--out", help="keep the run folders here (default: a temporary folder)")
+    ap.add_argument("--out", help="keep the run folders here (default: a temporary folder, removed)")
     args = ap.parse_args()
+    if args.out:
+        return sweep(args, Path(args.out))
+    with tempfile.TemporaryDirectory(prefix="ident-sweep-") as tmp:
+        return sweep(args, Path(tmp))
 
+
+def sweep(args, out):
+    """Flies and identifies every point of `args` with run folders under `out`; 1 on a miss."""
     scenario = tomllib.loads((ROOT / "autopilot" / "usv" / "scenarios" / "ident.toml").read_text())
     hull = scenario["world"]["hull"]
     lag0 = args.lag_base or scenario["world"].get("thrusters", {}).get("time_constant_s", 0.15)
     points = sample(args, random.Random(args.seed))
-    out = Path(args.out or tempfile.mkdtemp(prefix="ident-sweep-"))
 
     def run(i):
         sets, t = truth(args, points[i], hull, lag0)
@@ -123,7 +129,7 @@ def main():
 
     with ThreadPoolExecutor(args.jobs) as ex:
         results = list(ex.map(run, range(len(points))))
-    misses, worst = 0, (0.0, None)
+    misses, worst = 0, (0.0, -1)
     for i, err, why in results:
         mult = " ".join(f"{k.split('_')[0]}={v}" for k, v in points[i].items())
         if err is None:
@@ -137,7 +143,7 @@ def main():
             misses += 1
             print(f"point {i} ({mult}): missed {', '.join(bad)}")
     print(f"{len(points) - misses} of {len(points)} meet the floor; the worst uses "
-          f"{100 * worst[0]:.0f} % of a floor (point {worst[1]}); run folders in {out}")
+          f"{100 * worst[0]:.0f} % of a floor (point {worst[1]})")
     return 1 if misses else 0
 
 

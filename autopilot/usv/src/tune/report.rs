@@ -66,8 +66,6 @@ fn json(
         .zip(o.shipped.iter().zip(&o.values))
         .map(|(k, (s, t))| serde_json::json!({"name": k.names.join(","), "shipped": s, "tuned": t}))
         .collect();
-    let hs = percentile(&o.holdout_shipped, 90.0);
-    let ht = percentile(&o.holdout_tuned, 90.0);
     serde_json::json!({
         "controller": controller.name(),
         "vessel": args.vessel.display().to_string(),
@@ -88,7 +86,7 @@ fn json(
         },
         "holdout_shipped": stats(&o.holdout_shipped),
         "holdout_tuned": stats(&o.holdout_tuned),
-        "holdout_p90_ratio": ht / hs,
+        "holdout_p90_ratio": holdout_p90_ratio(o),
         "centre_rms_cg_error_m": {"shipped": o.centre_shipped, "tuned": o.centre_tuned},
         "gains": gains,
     })
@@ -175,12 +173,17 @@ pub fn text(
     for (k, (a, b)) in problem.knobs.iter().zip(o.shipped.iter().zip(&o.values)) {
         let _ = writeln!(s, "| {} | {a} | {b} |", k.names.join(", "));
     }
-    let ratio = percentile(&o.holdout_tuned, 90.0) / percentile(&o.holdout_shipped, 90.0);
+    let ratio = holdout_p90_ratio(o);
     let _ = writeln!(s, "\nheld-out p90 tuned / shipped = {ratio:.3}");
     if let Some(w) = holdout_warning(ratio) {
         let _ = writeln!(s, "\n{w}");
     }
     s
+}
+
+/// p90 of the tuned gains over p90 of the shipped configuration on the held-out draws.
+fn holdout_p90_ratio(o: &Outcome) -> f64 {
+    percentile(&o.holdout_tuned, 90.0) / percentile(&o.holdout_shipped, 90.0)
 }
 
 /// The report's warning when the tuned gains' worst tenth of the held-out
