@@ -70,6 +70,27 @@
 //! unchanged, H_d = kinetic + V), and its gradient is bounded by 2 Kd L,
 //! so the law asks at most 2 Kd L m/s of catch-up speed and 2 Kd L / delta
 //! rad/s of turn rate: it turns toward the point and runs at it.
+//!
+//! ## Pivot turn when far and facing away
+//! With the point far behind the boat (|zeta| > [`PIVOT_ENTER_L`] L,
+//! zeta_1 > 0) the bounded gradient points backwards: the law asks up to
+//! 2 Kd L m/s astern and, the point lying near the boat's axis, almost no
+//! turn (sigma_2 ~ 0 straight astern), so the boat backs towards it at the
+//! reverse thrust limit before it turns round. There the gradient's
+//! sideways part is set to its bound, sigma_2 = +-L (the turn rate it asks
+//! anyway once the point is abeam, where the switch is continuous), and the
+//! surge demand is held at u_d >= 0: the boat turns on the spot and then
+//! runs forward, as a rover autopilot's pivot turn (ArduPilot's
+//! WP_PIVOT_ANGLE). The turn is towards the side the point is on, and
+//! changes side only once the point is [`PIVOT_SIDE_BAND_L`] L on the
+//! other (sensor noise on a point dead astern cannot flip it). Turning
+//! towards where the point will be (its body-frame velocity times
+//! |zeta| / (2 Kd L)) was measured and is worse: it meets a circling
+//! reference head-on. The pivot ends when the point is abeam or ahead
+//! (zeta_1 <= 0) or within [`PIVOT_EXIT_L`] L. Near the path (every
+//! tracking figure, the sampled-data check) it never acts. Circle from
+//! 25 m facing away: 25.7 -> 24.8 s to within 0.5 m of p_d at 50 Hz
+//! (docs/paper-notes.md, "Far starts on circle").
 
 use nalgebra::Vector2;
 use serde::{Deserialize, Serialize};
@@ -230,9 +251,23 @@ pub struct IdaPbcController {
     /// first tick (CG compensation only).
     #[serde(default)]
     rest_heading_rad: Option<f64>,
+    /// Turn side (+1 starboard, -1 port) of a pivot turn under way
+    /// (module docs, "Pivot turn when far and facing away").
+    #[serde(default)]
+    pivot: Option<f64>,
     #[serde(skip)]
     last: Option<IdaPbcTerms>,
 }
+
+/// A pivot turn starts when the look-ahead error exceeds this many `zeta_sat_m`
+/// with the point behind the boat.
+pub const PIVOT_ENTER_L: f64 = 4.0;
+/// A pivot turn ends within this many `zeta_sat_m` (or with the point abeam or ahead).
+pub const PIVOT_EXIT_L: f64 = 3.0;
+/// A pivot turn changes side only when the point is this many `zeta_sat_m`
+/// on the other side of the boat's axis (sensor noise on a point dead astern
+/// does not flip it; a reference that moves across does).
+pub const PIVOT_SIDE_BAND_L: f64 = 0.5;
 
 impl IdaPbcController {
     /// New tracker; refuses gains outside their ranges (error names the gain).
@@ -244,6 +279,7 @@ impl IdaPbcController {
             slip: None,
             head: None,
             rest_heading_rad: None,
+            pivot: None,
             last: None,
         })
     }
@@ -496,6 +532,53 @@ impl IdaPbcController {
         }
     }
 
+    /// Look-ahead point p_r = p + delta [cos psi, sin psi], its body-frame
+    /// error zeta = R^T (p_r - p_t) (sec. 4.2, Appendix A corrected) and
+    /// w = R^T pt_dot, for the tracked point `pt` moving at `pt_dot`.
+    fn lookahead_error(
+        &self,
+        input: &ControlInput,
+        pt: Vector2<f64>,
+        pt_dot: Vector2<f64>,
+    ) -> (Vector2<f64>, Vector2<f64>, Vector2<f64>) {
+        let s = &input.state;
+        let rt = rotation(s.psi_rad).transpose();
+        let heading = Vector2::new(s.psi_rad.cos(), s.psi_rad.sin());
+        let pr = s.position() + self.gains.delta_m * heading;
+        (pr, rt * (pr - pt), rt * pt_dot)
+    }
+
+    /// Starts, keeps or ends a pivot turn (module docs, "Pivot turn when far
+    /// and facing away"); off without the bounded potential.
+    fn advance_pivot(&mut self, input: &ControlInput) {
+        let l = self.gains.zeta_sat_m;
+        if l <= 0.0 || input.check().is_err() {
+            self.pivot = None;
+            return;
+        }
+        let (pt, pt_dot, _) = self.tracked_point(&input.reference, input.disturbance_n.y);
+        let (_, zeta, _) = self.lookahead_error(input, pt, pt_dot);
+        let dist = zeta.norm();
+        // Towards the side the point is on (starboard: -zeta_2 > 0), the
+        // side kept until the point is PIVOT_SIDE_BAND_L L on the other one.
+        let side_of = |band: f64| -> Option<f64> {
+            if -zeta.y > band {
+                Some(1.0)
+            } else if -zeta.y < -band {
+                Some(-1.0)
+            } else {
+                None
+            }
+        };
+        self.pivot = match self.pivot {
+            Some(side) if zeta.x > 0.0 && dist > PIVOT_EXIT_L * l => {
+                Some(side_of(PIVOT_SIDE_BAND_L * l).unwrap_or(side))
+            }
+            None if zeta.x > 0.0 && dist > PIVOT_ENTER_L * l => Some(side_of(0.0).unwrap_or(1.0)),
+            _ => None,
+        };
+    }
+
     /// The control law; `None` on a non-finite input.
     pub fn compute(&self, input: &ControlInput) -> Option<IdaPbcTerms> {
         input.check().ok()?;
@@ -515,12 +598,7 @@ impl IdaPbcController {
 
         let (pt, pt_dot, pt_ddot) = self.tracked_point(&input.reference, tauhat.y);
         let rt = rotation(s.psi_rad).transpose();
-        let heading = Vector2::new(s.psi_rad.cos(), s.psi_rad.sin());
-        // Look-ahead point and its body-frame error (sec. 4.2, Appendix A corrected).
-        let pr = s.position() + delta * heading;
-        let zeta = rt * (pr - pt);
-        // w = R^T pt_dot and d/dt w = -S(r) w + R^T pt_ddot.
-        let w = rt * pt_dot;
+        let (pr, zeta, w) = self.lookahead_error(input, pt, pt_dot);
         let w_dot = -skew(r) * w + rt * pt_ddot;
         // zeta_dot = -S(r) zeta + [u, v + delta r] - R^T pt_dot (docs/paper-notes.md).
         let zeta_dot = -skew(r) * zeta + Vector2::new(u, v + delta * r) - w;
@@ -530,8 +608,19 @@ impl IdaPbcController {
 
         // The potential's gradient / (2 Kd): zeta itself (eq. 40), or its
         // bounded form sigma (module docs, "Bounded potential"), with its rate.
-        let (sigma, sigma_dot, potential_j) =
+        let (mut sigma, mut sigma_dot, potential_j) =
             bounded_gradient(&zeta, &zeta_dot, self.gains.zeta_sat_m, kd1);
+        if let Some(side) = self.pivot {
+            // Pivot turn (module docs): full turn to the latched side, no
+            // astern demand (u_d = -2 Kd sigma_1 + w_1 >= 0).
+            sigma.y = -side * self.gains.zeta_sat_m;
+            sigma_dot.y = 0.0;
+            let cap = w.x / (2.0 * kd1);
+            if sigma.x > cap {
+                sigma.x = cap;
+                sigma_dot.x = w_dot.x / (2.0 * kd1);
+            }
+        }
 
         // Desired yaw rate (eq. 34) and its analytic derivative.
         let r_d = (-2.0 * kd2 * sigma.y - v + w.y) / delta;
@@ -575,6 +664,7 @@ impl Controller for IdaPbcController {
         self.advance_sideslip(input, dt_s);
         self.advance_heading(input, dt_s);
         self.latch_rest_heading(input, dt_s);
+        self.advance_pivot(input);
         self.last = self.compute(input);
         match self.last {
             Some(t) => ControlOutput {
@@ -591,6 +681,7 @@ impl Controller for IdaPbcController {
         self.slip = None;
         self.head = None;
         self.rest_heading_rad = None;
+        self.pivot = None;
         self.last = None;
     }
 
@@ -1420,6 +1511,58 @@ mod tests {
                 })
             ),
             "{e}"
+        );
+    }
+
+    #[test]
+    fn far_behind_the_boat_pivots_towards_the_point_instead_of_backing_up() {
+        // Boat at the origin facing north, the point at rest 25 m astern and
+        // 0.3 m to starboard: the bounded gradient alone asks ~2 Kd L astern
+        // and almost no turn. (No CG compensation: its rest-heading state
+        // would move the tracked point between the steps compared.)
+        let g = IdaPbcGains {
+            cg_comp: false,
+            ..IdaPbcGains::default()
+        };
+        let m = VesselParams::default();
+        let input = |east_m: f64, north_m: f64| ControlInput {
+            state: VesselState::default(),
+            reference: RefSample {
+                pos_m: Vector2::new(north_m, east_m),
+                ..Default::default()
+            },
+            disturbance_n: Vector3::zeros(),
+        };
+        let plain = IdaPbcController::new(g, m.clone()).unwrap();
+        let t0 = plain.compute(&input(0.3, -25.0)).unwrap();
+        assert!(t0.u_d_m_s < -3.0 && t0.r_d_rad_s.abs() < 0.2, "{t0:?}");
+        let mut c = IdaPbcController::new(g, m).unwrap();
+        c.step(&input(0.3, -25.0), 0.02);
+        let t = c.last_terms().unwrap();
+        let full = 2.0 * g.kd1 * g.zeta_sat_m / g.delta_m;
+        assert!(t.u_d_m_s.abs() < 1e-9, "no astern demand: {t:?}");
+        assert!(
+            (t.r_d_rad_s - full).abs() < 1e-9,
+            "full turn to starboard: {t:?}"
+        );
+        // Noise puts the point 0.3 m to port: the side stays.
+        c.step(&input(-0.3, -25.0), 0.02);
+        assert!((c.last_terms().unwrap().r_d_rad_s - full).abs() < 1e-9);
+        // A point that has moved 5 m to port: the turn follows it.
+        c.step(&input(-5.0, -25.0), 0.02);
+        assert!((c.last_terms().unwrap().r_d_rad_s + full).abs() < 1e-9);
+        // The point abeam of the look-ahead point: the pivot ends, the law
+        // is the gradient's again.
+        let abeam = input(-25.0, g.delta_m + 0.1);
+        c.step(&abeam, 0.02);
+        let fresh = IdaPbcController::new(g, VesselParams::default()).unwrap();
+        assert_eq!(c.last_terms().unwrap(), fresh.compute(&abeam).unwrap());
+        // Within PIVOT_EXIT_L L the law backs up as before (near the path).
+        let near = -(PIVOT_EXIT_L * g.zeta_sat_m - 1.0);
+        c.step(&input(0.3, near), 0.02);
+        assert_eq!(
+            c.last_terms().unwrap(),
+            fresh.compute(&input(0.3, near)).unwrap()
         );
     }
 

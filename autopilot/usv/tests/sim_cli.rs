@@ -609,11 +609,14 @@ fn hd_increase_count_is_null_where_it_means_nothing() {
 #[test]
 fn far_starts_catch_the_reference_within_25_s() {
     // (scenario, north, east, heading): harbor's p_d(0) is (0, 0), circle's (16, 0).
-    let cases: [(&str, f64, f64, f64); 4] = [
+    let cases: [(&str, f64, f64, f64); 5] = [
         ("harbor", -25.0, 0.0, 180.0),
         ("harbor", 0.0, 25.0, 90.0),
         ("circle", 41.0, 0.0, 0.0),
         ("circle", -9.0, 0.0, 180.0),
+        // Bearing 20 deg from p_d(0), facing away with the point dead
+        // astern: 25.7 s before the pivot turn (it backed up first), 24.6 s.
+        ("circle", 39.492, 8.551, 0.0),
     ];
     for (scenario, n, e, psi) in cases {
         let dir = tempfile::tempdir().unwrap();
