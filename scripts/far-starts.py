@@ -97,7 +97,10 @@ def sweep(args, out):
 
     with ThreadPoolExecutor(args.jobs) as ex:
         results = list(ex.map(run, cases))
-    failed = [r for r in results if r[1] is None]
+    # A start inside a shore obstacle is refused by `usv sim` (the hull
+    # cannot be placed there): not a failure of the run-in, counted apart.
+    on_land = [r for r in results if r[1] is None and "overlaps shore obstacle" in r[3]]
+    failed = [r for r in results if r[1] is None and r not in on_land]
     for case, _, _, why in failed:
         print(f"{case}: {why}")
     over_floor = 0
@@ -106,10 +109,12 @@ def sweep(args, out):
         if not free:
             continue
         shore = sum(1 for r in results if r[0][0] == sc and r[2])
+        land = sum(1 for r in on_land if r[0][0] == sc)
         over = sum(1 for r in free if r[1] > FLOOR_S)
         over_floor += over
         print(f"{sc}: {len(free)} starts in open water, median {free[len(free) // 2][1]:.1f} s, "
-              f"worst {free[0][1]:.2f} s; {over} over {FLOOR_S:g} s; {shore} touched the shore")
+              f"worst {free[0][1]:.2f} s; {over} over {FLOOR_S:g} s; {shore} touched the shore"
+              + (f"; {land} inside the shore (not flown)" if land else ""))
         for (_, d, b, h), t, _, _ in free[:5]:
             print(f"  {d:g} m at bearing {b} deg, heading {h} deg: {t:.2f} s")
     if args.out:
