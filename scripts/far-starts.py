@@ -99,8 +99,9 @@ def sweep(args, out):
         results = list(ex.map(run, cases))
     # A start inside a shore obstacle is refused by `usv sim` (the hull
     # cannot be placed there): not a failure of the run-in, counted apart.
-    on_land = [r for r in results if r[1] is None and "overlaps shore obstacle" in r[3]]
-    failed = [r for r in results if r[1] is None and r not in on_land]
+    errors = [r for r in results if r[1] is None]
+    on_land = [r for r in errors if "overlaps shore obstacle" in r[3]]
+    failed = [r for r in errors if "overlaps shore obstacle" not in r[3]]
     for case, _, _, why in failed:
         print(f"{case}: {why}")
     over_floor = 0

@@ -217,6 +217,9 @@ pub struct IdaPbcTerms {
     pub zeta_m: Vector2<f64>,
     /// zeta_dot, m/s.
     pub zeta_dot_m_s: Vector2<f64>,
+    /// Side of the pivot turn under way (+1 starboard, -1 port; module
+    /// docs, "Pivot turn when far and facing away"), `None` without one.
+    pub pivot_side: Option<f64>,
     /// Desired surge u_d (eq. 34), m/s.
     pub u_d_m_s: f64,
     /// Desired yaw rate r_d (eq. 34), rad/s.
@@ -251,12 +254,34 @@ pub struct IdaPbcController {
     /// first tick (CG compensation only).
     #[serde(default)]
     rest_heading_rad: Option<f64>,
-    /// Turn side (+1 starboard, -1 port) of a pivot turn under way
-    /// (module docs, "Pivot turn when far and facing away").
-    #[serde(default)]
-    pivot: Option<f64>,
     #[serde(skip)]
     last: Option<IdaPbcTerms>,
+}
+
+/// The pivot turn after this tick, given the one before and the look-ahead
+/// error `zeta` (module docs, "Pivot turn when far and facing away"): the
+/// turn side, +1 starboard / -1 port, or `None`. Off without the bounded
+/// potential (`l_m` = `zeta_sat_m` = 0).
+fn pivot_after(before: Option<f64>, zeta: &Vector2<f64>, l_m: f64) -> Option<f64> {
+    let dist = zeta.norm();
+    // The side the point is on (starboard: -zeta_2 > 0), if beyond `band`.
+    let side_of = |band: f64| -> Option<f64> {
+        if -zeta.y > band {
+            Some(1.0)
+        } else if -zeta.y < -band {
+            Some(-1.0)
+        } else {
+            None
+        }
+    };
+    match before {
+        _ if l_m <= 0.0 || zeta.x <= 0.0 => None,
+        Some(side) if dist > PIVOT_EXIT_L * l_m => {
+            Some(side_of(PIVOT_SIDE_BAND_L * l_m).unwrap_or(side))
+        }
+        None if dist > PIVOT_ENTER_L * l_m => Some(side_of(0.0).unwrap_or(1.0)),
+        _ => None,
+    }
 }
 
 /// A pivot turn starts when the look-ahead error exceeds this many `zeta_sat_m`
@@ -279,7 +304,6 @@ impl IdaPbcController {
             slip: None,
             head: None,
             rest_heading_rad: None,
-            pivot: None,
             last: None,
         })
     }
@@ -532,53 +556,6 @@ impl IdaPbcController {
         }
     }
 
-    /// Look-ahead point p_r = p + delta [cos psi, sin psi], its body-frame
-    /// error zeta = R^T (p_r - p_t) (sec. 4.2, Appendix A corrected) and
-    /// w = R^T pt_dot, for the tracked point `pt` moving at `pt_dot`.
-    fn lookahead_error(
-        &self,
-        input: &ControlInput,
-        pt: Vector2<f64>,
-        pt_dot: Vector2<f64>,
-    ) -> (Vector2<f64>, Vector2<f64>, Vector2<f64>) {
-        let s = &input.state;
-        let rt = rotation(s.psi_rad).transpose();
-        let heading = Vector2::new(s.psi_rad.cos(), s.psi_rad.sin());
-        let pr = s.position() + self.gains.delta_m * heading;
-        (pr, rt * (pr - pt), rt * pt_dot)
-    }
-
-    /// Starts, keeps or ends a pivot turn (module docs, "Pivot turn when far
-    /// and facing away"); off without the bounded potential.
-    fn advance_pivot(&mut self, input: &ControlInput) {
-        let l = self.gains.zeta_sat_m;
-        if l <= 0.0 || input.check().is_err() {
-            self.pivot = None;
-            return;
-        }
-        let (pt, pt_dot, _) = self.tracked_point(&input.reference, input.disturbance_n.y);
-        let (_, zeta, _) = self.lookahead_error(input, pt, pt_dot);
-        let dist = zeta.norm();
-        // Towards the side the point is on (starboard: -zeta_2 > 0), the
-        // side kept until the point is PIVOT_SIDE_BAND_L L on the other one.
-        let side_of = |band: f64| -> Option<f64> {
-            if -zeta.y > band {
-                Some(1.0)
-            } else if -zeta.y < -band {
-                Some(-1.0)
-            } else {
-                None
-            }
-        };
-        self.pivot = match self.pivot {
-            Some(side) if zeta.x > 0.0 && dist > PIVOT_EXIT_L * l => {
-                Some(side_of(PIVOT_SIDE_BAND_L * l).unwrap_or(side))
-            }
-            None if zeta.x > 0.0 && dist > PIVOT_ENTER_L * l => Some(side_of(0.0).unwrap_or(1.0)),
-            _ => None,
-        };
-    }
-
     /// The control law; `None` on a non-finite input.
     pub fn compute(&self, input: &ControlInput) -> Option<IdaPbcTerms> {
         input.check().ok()?;
@@ -598,7 +575,12 @@ impl IdaPbcController {
 
         let (pt, pt_dot, pt_ddot) = self.tracked_point(&input.reference, tauhat.y);
         let rt = rotation(s.psi_rad).transpose();
-        let (pr, zeta, w) = self.lookahead_error(input, pt, pt_dot);
+        let heading = Vector2::new(s.psi_rad.cos(), s.psi_rad.sin());
+        // Look-ahead point and its body-frame error (sec. 4.2, Appendix A corrected).
+        let pr = s.position() + delta * heading;
+        let zeta = rt * (pr - pt);
+        // w = R^T pt_dot and d/dt w = -S(r) w + R^T pt_ddot.
+        let w = rt * pt_dot;
         let w_dot = -skew(r) * w + rt * pt_ddot;
         // zeta_dot = -S(r) zeta + [u, v + delta r] - R^T pt_dot (docs/paper-notes.md).
         let zeta_dot = -skew(r) * zeta + Vector2::new(u, v + delta * r) - w;
@@ -610,7 +592,9 @@ impl IdaPbcController {
         // bounded form sigma (module docs, "Bounded potential"), with its rate.
         let (mut sigma, mut sigma_dot, potential_j) =
             bounded_gradient(&zeta, &zeta_dot, self.gains.zeta_sat_m, kd1);
-        if let Some(side) = self.pivot {
+        let before = self.last.and_then(|t| t.pivot_side);
+        let pivot = pivot_after(before, &zeta, self.gains.zeta_sat_m);
+        if let Some(side) = pivot {
             // Pivot turn (module docs): full turn to the latched side, no
             // astern demand (u_d = -2 Kd sigma_1 + w_1 >= 0).
             sigma.y = -side * self.gains.zeta_sat_m;
@@ -643,6 +627,7 @@ impl IdaPbcController {
             lookahead_pos_m: pr,
             zeta_m: zeta,
             zeta_dot_m_s: zeta_dot,
+            pivot_side: pivot,
             u_d_m_s: u_d,
             r_d_rad_s: r_d,
             u_d_dot_m_s2: u_d_dot,
@@ -664,7 +649,6 @@ impl Controller for IdaPbcController {
         self.advance_sideslip(input, dt_s);
         self.advance_heading(input, dt_s);
         self.latch_rest_heading(input, dt_s);
-        self.advance_pivot(input);
         self.last = self.compute(input);
         match self.last {
             Some(t) => ControlOutput {
@@ -681,7 +665,6 @@ impl Controller for IdaPbcController {
         self.slip = None;
         self.head = None;
         self.rest_heading_rad = None;
-        self.pivot = None;
         self.last = None;
     }
 
@@ -1533,9 +1516,11 @@ mod tests {
             },
             disturbance_n: Vector3::zeros(),
         };
-        let plain = IdaPbcController::new(g, m.clone()).unwrap();
-        let t0 = plain.compute(&input(0.3, -25.0)).unwrap();
-        assert!(t0.u_d_m_s < -3.0 && t0.r_d_rad_s.abs() < 0.2, "{t0:?}");
+        // zeta = p_r - p_t in the body frame (x north, y east here).
+        let zeta = Vector2::new(25.0, -0.3);
+        let (sigma, _, _) = bounded_gradient(&zeta, &Vector2::zeros(), g.zeta_sat_m, g.kd1);
+        let (u_d, r_d) = (-2.0 * g.kd1 * sigma.x, -2.0 * g.kd2 * sigma.y / g.delta_m);
+        assert!(u_d < -3.0 && r_d.abs() < 0.2, "u_d {u_d}, r_d {r_d}");
         let mut c = IdaPbcController::new(g, m).unwrap();
         c.step(&input(0.3, -25.0), 0.02);
         let t = c.last_terms().unwrap();
