@@ -345,6 +345,171 @@ impl ThrusterLag {
             end_n: self.applied_n,
         }
     }
+
+    /// Sets the time constant, s (negative or NaN is taken as 0 = ideal);
+    /// the thrust state is kept.
+    pub fn set_time_constant(&mut self, time_constant_s: f64) {
+        self.time_constant_s = Self::with_time_constant(time_constant_s).time_constant_s;
+    }
+
+    /// The interval `dt_s` long whose ends the board measured, `start_n` and
+    /// `end_n` (left, right, N): the mean is that of the first-order
+    /// response with this time constant through both ends (its target,
+    /// (end - e start) / (1 - e) with e = exp(-dt / T), takes up the real
+    /// thrust scale and deadband), and the model's state becomes `end_n`.
+    /// Non-finite input falls back to [`advance_interval`](Self::advance_interval).
+    pub fn advance_measured(
+        &mut self,
+        held_command_n: (f64, f64),
+        dt_s: f64,
+        start_n: (f64, f64),
+        end_n: (f64, f64),
+    ) -> LagInterval {
+        let finite = [start_n.0, start_n.1, end_n.0, end_n.1]
+            .iter()
+            .all(|x| x.is_finite());
+        if !(finite && dt_s.is_finite() && dt_s > 0.0) {
+            return self.advance_interval(held_command_n, dt_s);
+        }
+        self.applied_n = end_n;
+        let x = dt_s / self.time_constant_s;
+        // Share of the interval's mean the start keeps: g_s = (1 - e) / x - e
+        // over 1 - e of the way; T -> 0 gives the end, T -> inf the trapezoid.
+        let mean = |s: f64, e_n: f64| {
+            if self.time_constant_s == 0.0 {
+                return e_n;
+            }
+            if x < 1e-3 {
+                return 0.5 * (s + e_n);
+            }
+            let e = (-x).exp();
+            let target = (e_n - e * s) / (1.0 - e);
+            target + (s - target) * (-(-x).exp_m1() / x)
+        };
+        LagInterval {
+            mean_n: (mean(start_n.0, end_n.0), mean(start_n.1, end_n.1)),
+            start_n,
+            end_n,
+        }
+    }
+}
+
+/// Online estimate of the thrusters' first-order time constant from the
+/// thrust the board measures (ACTUATOR_OUTPUT_STATUS, from the ESCs' speed),
+/// so the lead ([`lag_lead`]) and the observer's applied thrust follow the
+/// thrusters the boat really has, not the nominal `thruster_tau_s`.
+///
+/// Over a period Ts with the command c held, a first-order thruster with
+/// scale s and deadband offset gives F_end = a F_start + b c + d sgn(c),
+/// a = exp(-Ts / T), b = (1 - a) s. Per side, (a, b, d) is fitted by
+/// exponentially weighted least squares (memory `window_s`) with a prior at
+/// the nominal model worth [`LagEstimator::PRIOR_SAMPLES`] samples of 10 N;
+/// T = -Ts / ln a, the mean of both sides, within [0, [`LAG_EST_MAX_S`]]. A
+/// steady command adds information only along a F + b c = F, which every
+/// (a, b) of the same scale meets, so holding still does not bias it; it
+/// moves where the thrust is changing. Intervals whose ends the board
+/// reports as exactly 0 (neutral, kill switch) are skipped.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LagEstimator {
+    window_s: f64,
+    dt_s: f64,
+    prior: nalgebra::Vector3<f64>,
+    info: [nalgebra::Matrix3<f64>; 2],
+    rhs: [nalgebra::Vector3<f64>; 2],
+    time_constant_s: f64,
+}
+
+/// Largest time constant the estimate may take, s.
+pub const LAG_EST_MAX_S: f64 = 2.0;
+
+impl LagEstimator {
+    /// Weight of the prior, in samples of 10 N excitation.
+    pub const PRIOR_SAMPLES: f64 = 10.0;
+
+    /// Starts at `nominal_s` for a loop period `dt_s`, memory `window_s`.
+    pub fn new(nominal_s: f64, dt_s: f64, window_s: f64) -> Self {
+        let nominal_s = nominal_s.clamp(0.0, LAG_EST_MAX_S);
+        let a = if nominal_s > 0.0 {
+            (-dt_s / nominal_s).exp()
+        } else {
+            0.0
+        };
+        let prior = nalgebra::Vector3::new(a, 1.0 - a, 0.0);
+        let w = Self::prior_information();
+        Self {
+            window_s,
+            dt_s,
+            prior,
+            info: [w; 2],
+            rhs: [w * prior; 2],
+            time_constant_s: nominal_s,
+        }
+    }
+
+    /// The prior's information: [`Self::PRIOR_SAMPLES`] samples of 10 N on
+    /// F_start and c, of 1 on sgn(c).
+    fn prior_information() -> nalgebra::Matrix3<f64> {
+        Self::PRIOR_SAMPLES * nalgebra::Matrix3::from_diagonal(&Vector3::new(100.0, 100.0, 1.0))
+    }
+
+    /// The estimate, s.
+    pub fn time_constant_s(&self) -> f64 {
+        self.time_constant_s
+    }
+
+    /// One measured interval: `start_n` and `end_n` the board's thrust at
+    /// its ends, `held_command_n` what was commanded, `dt_s` its length (an
+    /// interval of another length than the estimator's period is skipped).
+    pub fn update(
+        &mut self,
+        start_n: (f64, f64),
+        held_command_n: (f64, f64),
+        end_n: (f64, f64),
+        dt_s: f64,
+    ) {
+        let same_period = (dt_s - self.dt_s).abs() <= 1e-3 * self.dt_s;
+        if !same_period {
+            return;
+        }
+        let forget = (-dt_s / self.window_s).exp();
+        let sides = [
+            (start_n.0, held_command_n.0, end_n.0),
+            (start_n.1, held_command_n.1, end_n.1),
+        ];
+        for (i, (f0, c, f1)) in sides.into_iter().enumerate() {
+            if !(f0.is_finite() && c.is_finite() && f1.is_finite()) || (f0 == 0.0 && f1 == 0.0) {
+                continue;
+            }
+            let x = nalgebra::Vector3::new(f0, c, c.signum());
+            // The prior decays with the data toward a floor of itself, so a
+            // long quiet stretch cannot leave the fit singular.
+            let w = Self::prior_information();
+            self.info[i] = forget * self.info[i] + x * x.transpose() + (1.0 - forget) * w;
+            self.rhs[i] = forget * self.rhs[i] + x * f1 + (1.0 - forget) * w * self.prior;
+        }
+        let mut sum = 0.0;
+        let mut n = 0.0;
+        for i in 0..2 {
+            let Some(theta) = self.info[i].cholesky().map(|c| c.solve(&self.rhs[i])) else {
+                continue;
+            };
+            let a = theta.x;
+            let t = if a <= 0.0 {
+                0.0
+            } else if a >= 1.0 {
+                LAG_EST_MAX_S
+            } else {
+                (-self.dt_s / a.ln()).min(LAG_EST_MAX_S)
+            };
+            if t.is_finite() {
+                sum += t;
+                n += 1.0;
+            }
+        }
+        if n > 0.0 {
+            self.time_constant_s = sum / n;
+        }
+    }
 }
 
 #[cfg(test)]
@@ -409,6 +574,100 @@ mod tests {
 
     fn boat() -> VesselParams {
         VesselParams::default()
+    }
+
+    /// A thruster as the simulator's: first-order lag `t` toward
+    /// scale * (|c| - deadband) with the sign of c.
+    fn real_thruster(f: f64, c: f64, t: f64, dt: f64, scale: f64) -> f64 {
+        let target = if c.abs() <= 3.0 {
+            0.0
+        } else {
+            scale * c.signum() * (c.abs() - 3.0)
+        };
+        target + (f - target) * (-dt / t).exp()
+    }
+
+    #[test]
+    fn lag_estimate_finds_the_real_time_constant_from_measured_thrust() {
+        // Nominal 0.1 s; the real thrusters 0.05 s or 0.35 s, 8 % weak and
+        // with a 3 N deadband, commands that change every 2 s with noise on
+        // the measurement. After 30 s the estimate is within 10 % at 5 and
+        // 50 Hz (the lead's gain then matches the real lag).
+        use rand::{Rng, SeedableRng};
+        for (t_real, hz) in [(0.05, 50.0), (0.35, 50.0), (0.05, 5.0), (0.35, 5.0)] {
+            let dt = 1.0 / hz;
+            let mut est = LagEstimator::new(0.1, dt, 20.0);
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+            let (mut f, mut c) = ((0.0, 0.0), (0.0, 0.0));
+            for k in 0..(30.0 * hz) as usize {
+                if k % (2.0 * hz) as usize == 0 {
+                    c = (
+                        rng.random_range(-60.0..110.0),
+                        rng.random_range(-60.0..110.0),
+                    );
+                }
+                let next = (
+                    real_thruster(f.0, c.0, t_real, dt, 0.92),
+                    real_thruster(f.1, c.1, t_real, dt, 1.0),
+                );
+                let noisy = |x: f64, r: &mut rand_chacha::ChaCha8Rng| x + r.random_range(-0.3..0.3);
+                let (m0, m1) = (
+                    (noisy(f.0, &mut rng), noisy(f.1, &mut rng)),
+                    (noisy(next.0, &mut rng), noisy(next.1, &mut rng)),
+                );
+                est.update(m0, c, m1, dt);
+                f = next;
+            }
+            let e = est.time_constant_s();
+            assert!(
+                (e / t_real - 1.0).abs() < 0.1,
+                "real {t_real} s at {hz} Hz: estimate {e} s"
+            );
+        }
+    }
+
+    #[test]
+    fn lag_estimate_holds_the_nominal_without_excitation_or_on_neutral() {
+        // A steady command (thrust settled) and a stopped board (both ends
+        // reported 0 while a command is held: kill switch) leave the nominal.
+        let mut est = LagEstimator::new(0.1, 0.02, 20.0);
+        for _ in 0..5000 {
+            est.update((40.0, 40.0), (40.0, 40.0), (40.0, 40.0), 0.02);
+            est.update((0.0, 0.0), (80.0, 80.0), (0.0, 0.0), 0.02);
+        }
+        assert!(
+            (est.time_constant_s() - 0.1).abs() < 1e-3,
+            "{}",
+            est.time_constant_s()
+        );
+        // An interval of another length is not this estimator's.
+        est.update((0.0, 0.0), (100.0, 100.0), (99.0, 99.0), 0.2);
+        assert!((est.time_constant_s() - 0.1).abs() < 1e-3);
+    }
+
+    #[test]
+    fn measured_interval_mean_is_the_first_order_mean_through_both_ends() {
+        // Ends of a real first-order response (T = 0.3 s, 5 Hz, weaker
+        // thruster): the mean from the two measured ends with the right T is
+        // the exact mean of that response, whatever the command was.
+        let (t, dt, f0, target): (f64, f64, f64, f64) = (0.3, 0.2, 10.0, 55.0);
+        let e = (-dt / t).exp();
+        let f1 = target + (f0 - target) * e;
+        let exact = target + (f0 - target) * (t / dt) * (1.0 - e);
+        let mut lag = ThrusterLag::with_time_constant(t);
+        let i = lag.advance_measured((80.0, 80.0), dt, (f0, f0), (f1, f1));
+        assert!((i.mean_n.0 - exact).abs() < 1e-9, "{} {exact}", i.mean_n.0);
+        assert_eq!(lag.applied(), (f1, f1));
+        // Ideal thrusters: the end all through; a bad sample falls back to the model.
+        let mut ideal = ThrusterLag::ideal();
+        assert_eq!(
+            ideal
+                .advance_measured((5.0, 5.0), dt, (0.0, 0.0), (4.0, 4.0))
+                .mean_n,
+            (4.0, 4.0)
+        );
+        let i = lag.advance_measured((80.0, 80.0), dt, (f64::NAN, 0.0), (f1, f1));
+        assert!(i.mean_n.0.is_finite());
     }
 
     #[test]

@@ -14,6 +14,7 @@
 //! sysid_thismav = 1               # SYSID_THISMAV
 //! alloc_surge_min = 0.2           # ALLOC_SURGE_MIN
 //! alloc_lag_comp = 1.0            # ALLOC_LAG_COMP
+//! alloc_lag_est_s = 20.0          # ALLOC_LAG_EST
 //! [ida_pbc]                       # IDA_*: kd1, kd2, s22_u, s22_r, delta_m, cg_comp, cg_comp_min_speed_m_s, cg_comp_sideslip,
 //!                                 #   cg_comp_yaw_frac, cg_comp_heading_bw_rad_s, zeta_sat_m
 //! [observer]                      # OBS_*: enable, alpha_u, alpha_v, alpha_r, current_gain_per_s
@@ -367,6 +368,12 @@ pub struct Params {
     /// allocated thrust, 1 the command that brings the modelled thrust to it
     /// in one period.
     pub alloc_lag_comp: f64,
+    /// ALLOC_LAG_EST: memory of the online thruster time-constant estimate
+    /// from the board's measured thrust, s ([`crate::allocation::LagEstimator`]);
+    /// the thruster model then also starts each tick from the measurement.
+    /// 0: the measurement is not used, the model runs open loop on the
+    /// nominal `thruster_tau_s`. [0, 600].
+    pub alloc_lag_est_s: f64,
     /// IDA-PBC gains (IDA_*).
     pub ida_pbc: IdaPbcGains,
     /// Disturbance observer (OBS_*).
@@ -394,6 +401,7 @@ impl Default for Params {
             sysid_thismav: 1,
             alloc_surge_min: 0.2,
             alloc_lag_comp: 1.0,
+            alloc_lag_est_s: 20.0,
             ida_pbc: IdaPbcGains::default(),
             observer: ObserverParams::default(),
             los_pid: LosPidGains::default(),
@@ -612,6 +620,16 @@ static TABLE: &[Entry] = &[
         1.0,
         "Share of the thruster model's lag the command leads by (0 off, 1 one-period inversion)",
         |p| p.alloc_lag_comp
+    ),
+    float!(
+        "ALLOC_LAG_EST",
+        "alloc_lag_est_s",
+        "s",
+        0.0,
+        600.0,
+        20.0,
+        "Memory of the thruster lag estimate from the board's measured thrust (0: measurement unused, nominal lag)",
+        |p| p.alloc_lag_est_s
     ),
     float!(
         "IDA_KD1",

@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use crate::VesselState;
-use crate::allocation::{Allocator, ThrusterLag, lag_lead};
+use crate::allocation::{Allocator, LagEstimator, ThrusterLag, lag_lead};
 use crate::control::ida_pbc::IdaPbcController;
 use crate::control::los_pid::LosPidController;
 use crate::control::{ControlError, ControlInput, ControlOutput, Controller, ControllerKind};
@@ -126,6 +126,12 @@ pub struct Pipeline {
     held_command_n: (f64, f64),
     /// Time spent in the heading alignment run, s.
     align_run_s: f64,
+    /// The board's measured thrust not yet used by a tick, N.
+    measured_n: Option<(f64, f64)>,
+    /// The measurement the last tick used (the start of the next interval), N.
+    last_measured_n: Option<(f64, f64)>,
+    /// Thruster time constant from the measurements (ALLOC_LAG_EST > 0).
+    lag_est: Option<LagEstimator>,
 }
 
 impl std::fmt::Debug for Pipeline {
@@ -149,6 +155,7 @@ impl Pipeline {
             ThrusterLag::new(&config.model)
         };
         let nav = Estimator::new(config.nav.clone())?;
+        let lag_est = Self::lag_estimator(&config);
         Ok(Self {
             config,
             nav,
@@ -158,7 +165,35 @@ impl Pipeline {
             lag,
             held_command_n: (0.0, 0.0),
             align_run_s: 0.0,
+            measured_n: None,
+            last_measured_n: None,
+            lag_est,
         })
+    }
+
+    fn lag_estimator(config: &PipelineConfig) -> Option<LagEstimator> {
+        let w = config.params.alloc_lag_est_s;
+        (w > 0.0 && !config.ideal_thrusters)
+            .then(|| LagEstimator::new(config.model.thruster_tau_s, config.dt_s(), w))
+    }
+
+    /// The thrust (left, right, N) the board measured at the end of the
+    /// period that just ended (ACTUATOR_OUTPUT_STATUS), before that tick.
+    /// With ALLOC_LAG_EST > 0 the thruster model starts each tick from it,
+    /// the observer's applied thrust follows it, and the thrusters' time
+    /// constant is estimated from it ([`LagEstimator`]). Without it (or with
+    /// ALLOC_LAG_EST = 0) the model runs open loop on the nominal time
+    /// constant.
+    pub fn on_thrust_feedback(&mut self, left_n: f64, right_n: f64) {
+        if left_n.is_finite() && right_n.is_finite() {
+            self.measured_n = Some((left_n, right_n));
+        }
+    }
+
+    /// The thruster time constant in use, s (the nominal one, or the
+    /// estimate from the measured thrust).
+    pub fn thruster_time_constant_s(&self) -> f64 {
+        self.lag.time_constant_s()
     }
 
     /// The configuration in use.
@@ -236,6 +271,20 @@ impl Pipeline {
         self.observer = stages.observer;
         self.controller = stages.controller;
         self.allocator = stages.allocator;
+        let (w0, w1) = (
+            self.config.params.alloc_lag_est_s,
+            next.params.alloc_lag_est_s,
+        );
+        if w0 != w1 || self.config.params.loop_rate_hz != next.params.loop_rate_hz {
+            self.lag_est = Self::lag_estimator(&next);
+            let t = self
+                .lag_est
+                .as_ref()
+                .map_or(next.model.thruster_tau_s, LagEstimator::time_constant_s);
+            if !next.ideal_thrusters {
+                self.lag.set_time_constant(t);
+            }
+        }
         self.config = next;
         Ok(())
     }
@@ -331,7 +380,25 @@ impl Pipeline {
         dt_s: f64,
         source: StateSource,
     ) -> (Option<VesselState>, Vector3<f64>, (f64, f64)) {
-        let lag = self.lag.advance_interval(self.held_command_n, dt_s);
+        // ALLOC_LAG_EST = 0 (or ideal thrusters): the model runs open loop.
+        let measured = self.measured_n.take().filter(|_| self.lag_est.is_some());
+        let lag = match (self.last_measured_n, measured, self.lag_est.as_mut()) {
+            (Some(start), Some(end), Some(est)) => {
+                est.update(start, self.held_command_n, end, dt_s);
+                self.lag.set_time_constant(est.time_constant_s());
+                self.lag
+                    .advance_measured(self.held_command_n, dt_s, start, end)
+            }
+            (_, Some(end), _) => {
+                let interval = self.lag.advance_interval(self.held_command_n, dt_s);
+                self.lag.set_applied(end);
+                interval
+            }
+            _ => self.lag.advance_interval(self.held_command_n, dt_s),
+        };
+        // A tick without a measurement breaks the pair: the next interval
+        // starts from the model.
+        self.last_measured_n = measured;
         let applied = AppliedThrust::from_lag(&self.config.model, &lag);
         // A dead-reckoned velocity is not differenced: it jumps when the
         // fixes return, so the observer holds what it learnt meanwhile.

@@ -167,4 +167,13 @@ async fn user_1_starts_ident_and_a_mode_change_stops_it_within_one_tick() {
         "neutral on the first HOLD tick"
     );
     assert!(recs[first_hold..].iter().all(|r| r[phase].is_empty()));
+    // The board's measured thrust (ACTUATOR_OUTPUT_STATUS) reaches the
+    // thruster model: its time-constant estimate has moved off the exact
+    // nominal prior and agrees with the emulated thrusters (0.1 s) within 10 %.
+    let tau = col("thruster_tau_est_s");
+    let est = num(recs.last().unwrap(), tau);
+    assert!(
+        est != 0.1 && (est / 0.1 - 1.0).abs() < 0.1,
+        "thruster lag estimate {est} s"
+    );
 }

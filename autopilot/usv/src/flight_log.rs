@@ -117,6 +117,10 @@ pub struct Row {
     pub imu_accel_fwd_m_s2: f64,
     /// Specific force starboard as received, m/s^2.
     pub imu_accel_stbd_m_s2: f64,
+    /// Thruster time constant the thruster model used this tick: the
+    /// nominal `thruster_tau_s`, or its estimate from the board's measured
+    /// thrust (ALLOC_LAG_EST), s.
+    pub thruster_tau_est_s: f64,
 }
 
 /// The raw sensor samples one tick received, for the `gnss_*` / `imu_*` columns.
@@ -222,6 +226,7 @@ impl Default for Row {
             imu_gyro_z_rad_s: nan,
             imu_accel_fwd_m_s2: nan,
             imu_accel_stbd_m_s2: nan,
+            thruster_tau_est_s: nan,
         }
     }
 }

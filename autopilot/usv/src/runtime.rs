@@ -425,6 +425,9 @@ impl State {
             }
             BoardEvent::Applied(a) => {
                 self.heard_now(a.time_usec, now_s);
+                // The measured thrust corrects the thruster model (and its
+                // time constant) at the next tick.
+                self.pipeline.on_thrust_feedback(a.left_n, a.right_n);
                 self.marker_us = Some(self.marker_us.map_or(a.time_usec, |m| m.max(a.time_usec)));
             }
             BoardEvent::Heartbeat(h) => {
@@ -635,6 +638,7 @@ fn flight_row(
         mode: mode.name(),
         armed,
         ident_phase,
+        thruster_tau_est_s: pipeline.thruster_time_constant_s(),
         ..Row::default()
     };
     raw.fill(&mut row);

@@ -401,6 +401,43 @@ fn three_second_gnss_dropout_on_bow_adds_at_most_2_cm() {
     );
 }
 
+/// Thrusters slower than the nominal model's 0.1 s: the lead and the
+/// observer's applied thrust assumed 0.1 s, so at 5 Hz a 0.35 s thruster
+/// (lead gain 0.16 instead of 1.3) made the truth bow fly 0.45 m. The board's
+/// measured thrust gives the time constant (ALLOC_LAG_EST): the estimate
+/// lands within 10 % of the real one and the error falls by a fifth or more
+/// (0.28 m measured); ALLOC_LAG_EST = 0 keeps the nominal.
+#[test]
+fn measured_thrust_gives_the_real_thruster_lag_and_the_5_hz_bow_flies_better() {
+    let run = |est: &str| {
+        sim(&[
+            "--scenario",
+            "bow",
+            "--seed",
+            "1",
+            "--set",
+            "world.thrusters.time_constant_s=0.35",
+            "--set",
+            "pipeline.params.loop_rate_hz=5",
+            "--set",
+            &format!("pipeline.params.alloc_lag_est_s={est}"),
+        ])
+    };
+    let (on, off) = (run("20"), run("0"));
+    let t = f(&on, "thruster_tau_est_s");
+    assert!(
+        (t / 0.35 - 1.0).abs() < 0.1,
+        "estimate {t} s of 0.35 s: {on}"
+    );
+    assert_eq!(f(&off, "thruster_tau_est_s"), 0.1, "{off}");
+    let (a, b) = (f(&on, "rms_cg_error_m"), f(&off, "rms_cg_error_m"));
+    assert!(
+        a <= 0.8 * b,
+        "CG RMS {a} m with the estimate vs {b} m without"
+    );
+    assert_eq!(on["diverged"], Value::Bool(false), "{on}");
+}
+
 /// Each 5 Hz fix steps the estimate; at 50 Hz the thruster lead (gain 4.5)
 /// turned every step into a command spike. The steering estimate hands the
 /// correction out over `fix_smoothing_s`: the command's change per tick

@@ -11,6 +11,11 @@
 //! on that boat: a failure there is the controller's, not a missing force
 //! (that is [`super::feasibility`]'s verdict).
 //!
+//! With ALLOC_LAG_EST > 0 the controller's thruster model takes the
+//! truth's time constant (what the estimate from the measured thrust
+//! converges to, `autopilot::allocation::LagEstimator`); the law and the
+//! observer's masses and dampings stay nominal.
+//!
 //! The straight runs are at the reference's mean and peak over-ground
 //! speeds after settle_s, each capped at 0.9 of the truth's top speed. The
 //! current, the deadband and the per-side thrust imbalance are left out of
@@ -156,9 +161,16 @@ pub fn analyse(s: &Scenario, reference: &dyn Reference) -> LinearLoop {
     let cap = |v: f64| v.min(TOP_SPEED_CAP * top).max(0.1);
     let mean = sum / n.max(1) as f64;
     let speeds = [cap(mean), cap(peak)];
+    // With ALLOC_LAG_EST the thruster model learns the real time constant
+    // from the board's measured thrust (within seconds): the loop as flown
+    // leads and observes with the truth's lag, so it is linearised so.
+    let mut model = s.pipeline.model.clone();
+    if p.alloc_lag_est_s > 0.0 {
+        model.thruster_tau_s = t.time_constant_s;
+    }
     let spec = LoopSpec {
         truth: Some(truth.clone()),
-        ..p.loop_spec(&s.pipeline.model)
+        ..p.loop_spec(&model)
     };
     let r = radius_at(&spec, &speeds);
     LinearLoop {

@@ -320,6 +320,9 @@ pub fn simulate_with(scenario: &Scenario, contact_gate: bool) -> Result<Run, Cli
                 .map(|e| (e.state.psi_rad, e.state.r_rad_s)),
         };
         let command = ident.as_mut().and_then(|seq| seq.step(t, psi));
+        // What the board reports at the end of the period (ACTUATOR_OUTPUT_STATUS).
+        let measured = plant.applied_thrust_n();
+        pipeline.on_thrust_feedback(measured[0], measured[1]);
         let out = match command {
             Some(c) => pipeline.tick_open_loop(t, dt, source, c.left_n, c.right_n),
             None => pipeline.tick(t, dt, source, r),
@@ -385,6 +388,7 @@ pub fn simulate_with(scenario: &Scenario, contact_gate: bool) -> Result<Run, Cli
             },
             armed: true,
             ident_phase: command.map_or("", |c| c.phase.name()),
+            thruster_tau_est_s: pipeline.thruster_time_constant_s(),
             ..Row::default()
         };
         raw.fill(&mut row);

@@ -90,6 +90,9 @@ pub struct Summary {
     pub wall_time_s: f64,
     /// Simulated seconds per wall second.
     pub realtime_factor: f64,
+    /// Thruster time constant the thruster model ended the run with: the
+    /// estimate from the measured thrust (ALLOC_LAG_EST), or the nominal, s.
+    pub thruster_tau_est_s: f64,
 }
 
 impl Summary {
@@ -190,6 +193,7 @@ impl Summary {
             } else {
                 f64::INFINITY
             },
+            thruster_tau_est_s: rows.last().map_or(f64::NAN, |r| r.thruster_tau_est_s),
         }
     }
 }
