@@ -29,6 +29,11 @@ pub const ALIGN_RUN_MAX_S: f64 = 5.0;
 use crate::observer::{AppliedThrust, DisturbanceObserver, ObserverError};
 use crate::params::{ParamError, Params};
 
+/// Largest measured thrust taken from the board, as a share of the model's
+/// larger thrust limit: beyond it the reading is a fault, and leading the
+/// command from it would drive the thrusters to their limits.
+pub const THRUST_FEEDBACK_MAX_SHARE: f64 = 1.5;
+
 /// Everything a [`Pipeline`] is built from.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -184,8 +189,12 @@ impl Pipeline {
     /// constant is estimated from it ([`LagEstimator`]). Without it (or with
     /// ALLOC_LAG_EST = 0) the model runs open loop on the nominal time
     /// constant.
+    /// A value beyond [`THRUST_FEEDBACK_MAX_SHARE`] of the larger thrust
+    /// limit (or not finite) is not a thrust: the tick runs on the model.
     pub fn on_thrust_feedback(&mut self, left_n: f64, right_n: f64) {
-        if left_n.is_finite() && right_n.is_finite() {
+        let m = &self.config.model;
+        let max = THRUST_FEEDBACK_MAX_SHARE * m.thrust_fwd_max_n.max(m.thrust_rev_max_n);
+        if left_n.abs() <= max && right_n.abs() <= max {
             self.measured_n = Some((left_n, right_n));
         }
     }
@@ -674,6 +683,39 @@ mod tests {
             pos_m: Vector2::new(5.0, 0.0),
             vel_m_s: Vector2::new(0.5, 0.0),
             ..Default::default()
+        }
+    }
+
+    #[test]
+    fn implausible_measured_thrust_is_ignored_and_plausible_thrust_is_used() {
+        // A board reporting 1e6 N (a fault) must not steer the lead: the
+        // commands are those of a pipeline that gets no measurement. A
+        // plausible measurement moves the thruster model.
+        let s = VesselState {
+            u_m_s: 0.5,
+            ..Default::default()
+        };
+        let (mut fed, mut plain, mut real) = (
+            Pipeline::new(PipelineConfig::default()).unwrap(),
+            Pipeline::new(PipelineConfig::default()).unwrap(),
+            Pipeline::new(PipelineConfig::default()).unwrap(),
+        );
+        let on_path = RefSample {
+            vel_m_s: Vector2::new(0.5, 0.0),
+            ..Default::default()
+        };
+        for k in 0..50 {
+            let t = f64::from(k) * 0.02;
+            fed.on_thrust_feedback(1e6, -1e6);
+            fed.on_thrust_feedback(f64::NAN, 0.0);
+            real.on_thrust_feedback(5.0, -5.0);
+            let a = fed.tick(t, 0.02, StateSource::Exact(s), Some(on_path));
+            let b = plain.tick(t, 0.02, StateSource::Exact(s), Some(on_path));
+            let c = real.tick(t, 0.02, StateSource::Exact(s), Some(on_path));
+            assert_eq!((a.left_n, a.right_n), (b.left_n, b.right_n), "tick {k}");
+            if k > 0 {
+                assert_ne!((c.left_n, c.right_n), (b.left_n, b.right_n), "tick {k}");
+            }
         }
     }
 
