@@ -199,6 +199,18 @@ impl Pipeline {
         }
     }
 
+    /// The thrust (left, right, N) the board was really sent this tick, when
+    /// the vehicle's rules sent something else than this tick's output (the
+    /// joystick in MANUAL without an estimate, where the pipeline is
+    /// neutral): the thruster model and the lag estimate integrate what the
+    /// thrusters were asked, not what the pipeline proposed. Non-finite
+    /// input is ignored.
+    pub fn set_sent_command(&mut self, left_n: f64, right_n: f64) {
+        if left_n.is_finite() && right_n.is_finite() {
+            self.held_command_n = (left_n, right_n);
+        }
+    }
+
     /// The thruster time constant in use, s (the nominal one, or the
     /// estimate from the measured thrust).
     pub fn thruster_time_constant_s(&self) -> f64 {
@@ -717,6 +729,28 @@ mod tests {
                 assert_ne!((c.left_n, c.right_n), (b.left_n, b.right_n), "tick {k}");
             }
         }
+    }
+
+    #[test]
+    fn the_thruster_model_integrates_the_command_really_sent() {
+        // Neutral pipeline (no estimate yet) while the vehicle sends the
+        // joystick's 60 N: the next interval's modelled thrust is the lag's
+        // response to 60 N, not to the pipeline's 0.
+        let mut p = Pipeline::new(PipelineConfig::default()).unwrap();
+        let out = p.tick(0.0, 0.02, StateSource::Estimator, None);
+        assert!(out.neutral);
+        p.set_sent_command(60.0, 60.0);
+        let out = p.tick(0.02, 0.02, StateSource::Estimator, None);
+        let tau = p.thruster_time_constant_s();
+        let want = 60.0 * (1.0 - tau / 0.02 * (1.0 - (-0.02 / tau).exp()));
+        assert!(
+            (out.applied_n.0 - want).abs() < 1e-9,
+            "{:?} vs {want}",
+            out.applied_n
+        );
+        p.set_sent_command(f64::NAN, 0.0);
+        let out = p.tick(0.04, 0.02, StateSource::Estimator, None);
+        assert!(out.applied_n.0.is_finite());
     }
 
     #[test]

@@ -1094,6 +1094,8 @@ impl Loop {
         } else {
             [out.left_n, out.right_n]
         };
+        // What goes to the board is what the thruster model integrates.
+        pipeline.set_sent_command(thrust[0], thrust[1]);
         (
             out,
             Command {
