@@ -189,6 +189,7 @@ impl Pipeline {
     /// constant is estimated from it ([`LagEstimator`]). Without it (or with
     /// ALLOC_LAG_EST = 0) the model runs open loop on the nominal time
     /// constant.
+    ///
     /// A value beyond [`THRUST_FEEDBACK_MAX_SHARE`] of the larger thrust
     /// limit (or not finite) is not a thrust: the tick runs on the model.
     pub fn on_thrust_feedback(&mut self, left_n: f64, right_n: f64) {
