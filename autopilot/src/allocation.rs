@@ -372,20 +372,18 @@ impl ThrusterLag {
             return self.advance_interval(held_command_n, dt_s);
         }
         self.applied_n = end_n;
+        // Through both ends, E = c + (S - c) e fixes the target c, and the
+        // mean c + (S - c) g (g = (1 - e) / x, as in `advance_interval`)
+        // is E + (S - E) h with h = (g - e) / (1 - e): 0 for ideal thrusters
+        // (x = inf), 1/2 (the trapezoid) as x -> 0.
         let x = dt_s / self.time_constant_s;
-        // Share of the interval's mean the start keeps: g_s = (1 - e) / x - e
-        // over 1 - e of the way; T -> 0 gives the end, T -> inf the trapezoid.
-        let mean = |s: f64, e_n: f64| {
-            if self.time_constant_s == 0.0 {
-                return e_n;
-            }
-            if x < 1e-3 {
-                return 0.5 * (s + e_n);
-            }
+        let h = if x < 1e-3 {
+            0.5
+        } else {
             let e = (-x).exp();
-            let target = (e_n - e * s) / (1.0 - e);
-            target + (s - target) * (-(-x).exp_m1() / x)
+            (-(-x).exp_m1() / x - e) / (1.0 - e)
         };
+        let mean = |s: f64, e_n: f64| e_n + (s - e_n) * h;
         LagInterval {
             mean_n: (mean(start_n.0, end_n.0), mean(start_n.1, end_n.1)),
             start_n,
@@ -411,13 +409,21 @@ impl ThrusterLag {
 /// reports as exactly 0 (neutral, kill switch) are skipped.
 #[derive(Clone, Debug, PartialEq)]
 pub struct LagEstimator {
-    window_s: f64,
     dt_s: f64,
-    prior: nalgebra::Vector3<f64>,
+    /// exp(-Ts / window): the weight one period leaves on the past.
+    forget: f64,
+    /// The prior's information and information-weighted value.
+    prior_info: nalgebra::Matrix3<f64>,
+    prior_rhs: nalgebra::Vector3<f64>,
     info: [nalgebra::Matrix3<f64>; 2],
     rhs: [nalgebra::Vector3<f64>; 2],
     time_constant_s: f64,
 }
+
+/// Share of the period an interval may differ by and still be fitted
+/// (real-time ticks jitter by up to a quarter period; a lost tick is
+/// another model).
+pub const LAG_EST_PERIOD_TOLERANCE: f64 = 0.25;
 
 /// Largest time constant the estimate may take, s.
 pub const LAG_EST_MAX_S: f64 = 2.0;
@@ -435,21 +441,19 @@ impl LagEstimator {
             0.0
         };
         let prior = nalgebra::Vector3::new(a, 1.0 - a, 0.0);
-        let w = Self::prior_information();
+        // PRIOR_SAMPLES samples of 10 N on F_start and c, of 1 on sgn(c).
+        let prior_info = Self::PRIOR_SAMPLES
+            * nalgebra::Matrix3::from_diagonal(&Vector3::new(100.0, 100.0, 1.0));
+        let prior_rhs = prior_info * prior;
         Self {
-            window_s,
             dt_s,
-            prior,
-            info: [w; 2],
-            rhs: [w * prior; 2],
+            forget: (-dt_s / window_s).exp(),
+            prior_info,
+            prior_rhs,
+            info: [prior_info; 2],
+            rhs: [prior_rhs; 2],
             time_constant_s: nominal_s,
         }
-    }
-
-    /// The prior's information: [`Self::PRIOR_SAMPLES`] samples of 10 N on
-    /// F_start and c, of 1 on sgn(c).
-    fn prior_information() -> nalgebra::Matrix3<f64> {
-        Self::PRIOR_SAMPLES * nalgebra::Matrix3::from_diagonal(&Vector3::new(100.0, 100.0, 1.0))
     }
 
     /// The estimate, s.
@@ -459,7 +463,8 @@ impl LagEstimator {
 
     /// One measured interval: `start_n` and `end_n` the board's thrust at
     /// its ends, `held_command_n` what was commanded, `dt_s` its length (an
-    /// interval of another length than the estimator's period is skipped).
+    /// interval more than [`LAG_EST_PERIOD_TOLERANCE`] of the estimator's
+    /// period off is skipped).
     pub fn update(
         &mut self,
         start_n: (f64, f64),
@@ -467,42 +472,33 @@ impl LagEstimator {
         end_n: (f64, f64),
         dt_s: f64,
     ) {
-        let same_period = (dt_s - self.dt_s).abs() <= 1e-3 * self.dt_s;
-        if !same_period {
+        let fits = (dt_s - self.dt_s).abs() <= LAG_EST_PERIOD_TOLERANCE * self.dt_s;
+        if !fits {
             return;
         }
-        let forget = (-dt_s / self.window_s).exp();
         let sides = [
             (start_n.0, held_command_n.0, end_n.0),
             (start_n.1, held_command_n.1, end_n.1),
         ];
+        let (mut sum, mut n) = (0.0, 0.0);
         for (i, (f0, c, f1)) in sides.into_iter().enumerate() {
-            if !(f0.is_finite() && c.is_finite() && f1.is_finite()) || (f0 == 0.0 && f1 == 0.0) {
-                continue;
+            if f0.is_finite() && c.is_finite() && f1.is_finite() && !(f0 == 0.0 && f1 == 0.0) {
+                let x = nalgebra::Vector3::new(f0, c, c.signum());
+                // The prior decays with the data toward a floor of itself, so
+                // a long quiet stretch cannot leave the fit singular.
+                let k = self.forget;
+                self.info[i] = k * self.info[i] + x * x.transpose() + (1.0 - k) * self.prior_info;
+                self.rhs[i] = k * self.rhs[i] + x * f1 + (1.0 - k) * self.prior_rhs;
             }
-            let x = nalgebra::Vector3::new(f0, c, c.signum());
-            // The prior decays with the data toward a floor of itself, so a
-            // long quiet stretch cannot leave the fit singular.
-            let w = Self::prior_information();
-            self.info[i] = forget * self.info[i] + x * x.transpose() + (1.0 - forget) * w;
-            self.rhs[i] = forget * self.rhs[i] + x * f1 + (1.0 - forget) * w * self.prior;
-        }
-        let mut sum = 0.0;
-        let mut n = 0.0;
-        for i in 0..2 {
-            let Some(theta) = self.info[i].cholesky().map(|c| c.solve(&self.rhs[i])) else {
-                continue;
-            };
-            let a = theta.x;
-            let t = if a <= 0.0 {
-                0.0
-            } else if a >= 1.0 {
-                LAG_EST_MAX_S
-            } else {
-                (-self.dt_s / a.ln()).min(LAG_EST_MAX_S)
-            };
-            if t.is_finite() {
-                sum += t;
+            let a = self.info[i].cholesky().map(|ch| ch.solve(&self.rhs[i]).x);
+            if let Some(a) = a.filter(|a| a.is_finite()) {
+                sum += if a <= 0.0 {
+                    0.0
+                } else if a >= 1.0 {
+                    LAG_EST_MAX_S
+                } else {
+                    (-self.dt_s / a.ln()).min(LAG_EST_MAX_S)
+                };
                 n += 1.0;
             }
         }
