@@ -623,6 +623,30 @@ mod tests {
     }
 
     #[test]
+    fn lag_estimate_learns_from_real_time_ticks_that_jitter() {
+        // A real-time loop ticks 0.75-1.25 periods apart (sensor-triggered):
+        // those intervals are fitted, and a 0.3 s thruster is found within
+        // 10 % at 50 Hz; a lost tick (two periods) is skipped.
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let mut est = LagEstimator::new(0.1, 0.02, 20.0);
+        let (mut f, mut c) = (0.0, 0.0);
+        for k in 0..1500 {
+            if k % 100 == 0 {
+                c = rng.random_range(-60.0..110.0);
+            }
+            let dt = 0.02 * rng.random_range(0.8..1.2);
+            let next = real_thruster(f, c, 0.3, dt, 1.0);
+            est.update((f, f), (c, c), (next, next), dt);
+            f = next;
+        }
+        let e = est.time_constant_s();
+        assert!((e / 0.3 - 1.0).abs() < 0.1, "estimate {e} s of 0.3 s");
+        est.update((0.0, 0.0), (100.0, 100.0), (99.0, 99.0), 0.04);
+        assert_eq!(est.time_constant_s(), e, "a lost tick is not fitted");
+    }
+
+    #[test]
     fn lag_estimate_holds_the_nominal_without_excitation_or_on_neutral() {
         // A steady command (thrust settled) and a stopped board (both ends
         // reported 0 while a command is held: kill switch) leave the nominal.
